@@ -219,7 +219,9 @@ def run_brdffit(meas):
 
 
 def jacobian_eval_time(meas, repeats: int) -> float:
-    """Seconds of one jitted residual + forward-mode Jacobian at the fit's data size."""
+    """Seconds of one jitted residual + exact Jacobian at the fit's data size: the
+    residual r and the fit's own Jacobian products JᵀJ, Jᵀr (forward mode, the same
+    function the solver calls at every accepted point)."""
     import jax
 
     import brdffit._fit as F  # noqa: N812
@@ -233,7 +235,8 @@ def jacobian_eval_time(meas, repeats: int) -> float:
     def r_of_u(u):
         return F._residual(loss, F._model_from_u(cfg, base, u), d).reshape(-1)
 
-    ev = jax.jit(lambda u: (r_of_u(u), jax.jacfwd(r_of_u)(u)))
+    normal = F._NormalEquations(cfg, base, d)
+    ev = jax.jit(lambda u: (r_of_u(u), normal(u)))
     u = jax.numpy.zeros(cfg.n_free)
     jax.block_until_ready(ev(u))
     ts = []

@@ -21,9 +21,11 @@ model f_r(ωi → ωo; p) minimising ½ Σ r(f_model, f_meas)² for a residual r
    framework, ``ClassicalTrustRegion(high_cutoff=0.5)`` — less conservative than the
    default, measured to save steps — and a descent of our own): the damped normal equations
    (JᵀJ + λI)δ = −Jᵀr are formed as P×P matrices once per *accepted* point and solved by
-   Cholesky for every trial λ, so a rejected step costs one residual evaluation, not a
-   Jacobian. The Jacobian is exact (forward-mode JAX), evaluated in cache-sized blocks at
-   large N and handed to optimistix through a ``custom_jvp`` so its loop state holds J only.
+   Cholesky for every trial λ, so a rejected step costs one residual evaluation. JᵀJ and
+   Jᵀr are exact (forward-mode JAX) and assembled from one tangent per parameter *slot*
+   (kd, ks, m, η — not per channel) and the loss's elementwise slope, streamed over blocks
+   of samples, so the N×P Jacobian is never stored; the residual optimistix linearises is
+   rematerialised (``jax.checkpoint``), so its loop state holds no model intermediates.
    Gauss–Newton and Dogleg (stock optimistix) are selectable.
 5. **One compile** per (model, data shape, options): starts, batch of solves, refinement and
    the final Jacobian are one ``eqx.filter_jit`` program; :func:`fit_many` runs that same
@@ -67,7 +69,7 @@ RTOL = 1e-8  # relative tolerance on parameter and residual changes (Cauchy test
 ATOL = 1e-10  # absolute tolerance of the same test
 MAX_STEPS = 256  # solver steps per solve (rejected steps included)
 TRUST_HIGH_CUTOFF = 0.5  # grow the LM trust region when ratio > this (optimistix: 0.99)
-JAC_CHUNK = 32768  # rows per block of the Jacobian evaluation at large N (cache-sized)
+NORMAL_BLOCK = 65536  # rows per block of the streamed JᵀJ evaluation at large N (cache-sized)
 REUSE_MIN_SLOPE = 1e-6  # |dx/du| below this (relative): recompute the final Jacobian
 NORMAL_RIDGE = 1e-13  # relative ridge keeping JᵀJ + λI positive definite (rank-deficient J)
 SUBSAMPLE = 4096  # values used for the grid and the multi-start batch
@@ -196,6 +198,97 @@ def _cost(loss: Loss, model: AbstractBRDF, d: _Data) -> Array:
     return 0.5 * jnp.sum(r * r)
 
 
+# --- the Jacobian, reduced to the normal equations -----------------------------------------
+def _slot_tangents(cfg: _Config, model: AbstractBRDF, d: _Data):
+    """Model values f (N, C) and their derivatives along every slot, T (K, N, C).
+
+    One tangent per *slot*, not per free parameter: a per-channel parameter's tangent is
+    all-ones over its channels, and since channel c of every registered model depends only
+    on the channel-c amplitudes (f_c = f_c(kd_c, ks_c, shape)), T[k][:, c] is exactly
+    ∂f_c/∂a_c. A 3-channel Cook–Torrance fit thus needs 4 tangents, not 8. The amplitude
+    tangents are taken one by one (the lobe's shape computation gets no tangent from kd,
+    ks: they enter linearly at its end), the shape tangents together (one vmapped jvp).
+    """
+    names = [s.name for s in cfg.slots]
+    vals = {n: getattr(model, n) for n in names}
+
+    def values_of(keys):
+        def values(vs):
+            return _model_values(_set(model, keys, vs), d)
+        return values
+
+    T: list = [None] * len(names)
+    f = None
+    for i, n in enumerate(names):
+        v = vals[n]
+        f, T[i] = jax.jvp(values_of([n]), ([v],), ([jnp.ones_like(v)],))
+    if f is None:
+        f = _model_values(model, d)
+    return f, T
+
+
+def _normal_block(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv: Array):
+    """JᵀJ (P, P) and Jᵀr (P,) of one block of samples, J with respect to v where x = x(v)
+    elementwise with slope ``dxdv`` (u-space in the solver, x-space for the covariance).
+
+    J is assembled from the slot tangents and the loss's elementwise slope ρ'(f):
+    J[(n,c), p] = ρ'(f_nc) · ∂f_nc/∂x_p · dx_p/dv_p, zero where a value is not fitted.
+    """
+    loss = LOSSES[cfg.loss]
+    f, T = _slot_tangents(cfg, _model_from_x(cfg, base, x), d)
+    r, w = jax.jvp(lambda f: loss.residual(f, d.y, d.sigma, d.cos_i[:, None], d.weight),
+                   (f,), (jnp.ones_like(f),))
+    ok = d.mask & jnp.isfinite(r)
+    w = jnp.where(ok, w, 0.0)
+    r = jnp.where(ok, r, 0.0)
+    c = cfg.n_channels
+    rows = []  # rows of Jᵀ, each (N, C)
+    for k, s in enumerate(cfg.slots):
+        t = w * T[k]
+        for j in range(s.size):
+            col = t if not s.channelled else jnp.where(jnp.arange(c) == j, t, 0.0)
+            rows.append(col * dxdv[s.start + j])
+    Jt = jnp.stack(rows).reshape(len(rows), -1)  # (P, N·C)
+    Jt = jnp.where(jnp.isfinite(Jt), Jt, 0.0)
+    return Jt @ Jt.T, Jt @ r.reshape(-1)
+
+
+def _normal_equations(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv: Array):
+    """JᵀJ and Jᵀr over all samples. Large data: blocks of NORMAL_BLOCK rows summed in a
+    scan (plus one block for the remainder), so the N×P Jacobian is never stored."""
+    n = d.y.shape[0]
+    nb = n // NORMAL_BLOCK
+    if nb < 2:
+        return _normal_block(cfg, base, d, x, dxdv)
+    m = nb * NORMAL_BLOCK
+    blocks = jax.tree_util.tree_map(
+        lambda a: a[:m].reshape((nb, NORMAL_BLOCK) + a.shape[1:]), d)
+
+    def add(acc, db):
+        h, g = _normal_block(cfg, base, db, x, dxdv)
+        return (acc[0] + h, acc[1] + g), None
+
+    p = cfg.n_free
+    zero = (jnp.zeros((p, p), x.dtype), jnp.zeros((p,), x.dtype))
+    h, g = jax.lax.scan(add, zero, blocks)[0]
+    if m < n:
+        ht, gt = _normal_block(cfg, base, jax.tree_util.tree_map(lambda a: a[m:], d), x, dxdv)
+        h, g = h + ht, g + gt
+    return h, g
+
+
+class _NormalEquations(eqx.Module):
+    """u ↦ (JᵀJ, Jᵀr) of one problem in the solver's unconstrained coordinates."""
+
+    cfg: _Config = eqx.field(static=True)
+    base: AbstractBRDF
+    d: _Data
+
+    def __call__(self, u: Array):
+        x, dxdu = jax.jvp(lambda u: _u_to_x(self.cfg, u), (u,), (jnp.ones_like(u),))
+        return _normal_equations(self.cfg, self.base, self.d, x, dxdu)
+
+
 # --- optimistix solver --------------------------------------------------------------------
 class _NormalState(eqx.Module):
     jtj: Array  # (P, P) JᵀJ at the last accepted point
@@ -205,31 +298,27 @@ class _NormalState(eqx.Module):
 class _NormalDampedNewtonDescent(optx.AbstractDescent):
     """Levenberg–Marquardt step from the P×P normal equations, formed on accepted steps only.
 
-    optimistix's ``DampedNewtonDescent`` re-materialises the N×P Jacobian for every trust-
-    region trial (accepted or rejected) and solves the (N+P)×P augmented system. Here the
-    Jacobian is materialised once per *accepted* point (``query``: P forward-mode
-    tangents of the linearised residual), reduced to JᵀJ and Jᵀr, and every trial step —
-    also after a rejection — is the P×P Cholesky solve
+    optimistix's ``DampedNewtonDescent`` materialises the N×P Jacobian from the
+    linearisation for every trust-region trial (accepted or rejected) and solves the
+    (N+P)×P augmented system. Here ``query`` (accepted points only) evaluates JᵀJ and Jᵀr
+    directly (:func:`_normal_equations`: streamed over blocks, J never stored) and every
+    trial step — also after a rejection — is the P×P Cholesky solve
 
         (JᵀJ + λ I) δ = −Jᵀr,   λ = 1/step_size   (the same λ as optimistix's LM),
 
-    so a rejected step costs one residual evaluation, not a Jacobian. For P ≪ N this is
-    the normal-equations route (Nocedal & Wright, *Numerical Optimization* §10.3).
+    so a rejected step costs one residual evaluation. For P ≪ N this is the
+    normal-equations route (Nocedal & Wright, *Numerical Optimization* §10.3).
     """
+
+    normal: _NormalEquations
 
     def init(self, y, f_info_struct):
         p = y.shape[0]
         return _NormalState(jnp.zeros((p, p), y.dtype), jnp.zeros((p,), y.dtype))
 
     def query(self, y, f_info, state):
-        del y
-        r = f_info.residual
-        p = state.jtr.shape[0]
-        # Column by column (one tangent each): measured ~3× faster than lineax's vmapped
-        # materialisation at N ~ 10⁶ on CPU.
-        eye = jnp.eye(p, dtype=r.dtype)
-        Jt = jnp.stack([f_info.jac.mv(eye[i]) for i in range(p)])  # (P, M)
-        return _NormalState(Jt @ Jt.T, Jt @ r)
+        del f_info
+        return _NormalState(*self.normal(y))
 
     def step(self, step_size, state):
         tiny = jnp.finfo(step_size.dtype).eps
@@ -256,17 +345,16 @@ class _NormalLevenbergMarquardt(optx.AbstractGaussNewton):
 
     rtol: float
     atol: float
+    descent: _NormalDampedNewtonDescent
     norm: Any = optx.max_norm
-    descent: Any = _NormalDampedNewtonDescent()
     search: Any = optx.ClassicalTrustRegion(high_cutoff=TRUST_HIGH_CUTOFF)
     verbose: Any = _quiet
 
 
-
-
-def _make_solver(cfg: _Config):
+def _make_solver(cfg: _Config, base: AbstractBRDF, d: _Data):
     if cfg.solver == "lm":
-        return _NormalLevenbergMarquardt(rtol=cfg.rtol, atol=cfg.atol)
+        descent = _NormalDampedNewtonDescent(_NormalEquations(cfg, base, d))
+        return _NormalLevenbergMarquardt(rtol=cfg.rtol, atol=cfg.atol, descent=descent)
     if cfg.solver == "gauss-newton":
         return optx.GaussNewton(rtol=cfg.rtol, atol=cfg.atol)
     return optx.Dogleg(rtol=cfg.rtol, atol=cfg.atol)
@@ -286,62 +374,32 @@ def _pad_rows(d: _Data, k: int) -> _Data:
                  pad(d.mask, False))
 
 
-def _chunked(d: _Data) -> _Data | None:
-    """``d`` split into (n_chunks, JAC_CHUNK, ...) blocks (padded), or None when small."""
-    n = d.y.shape[0]
-    if n <= JAC_CHUNK:
-        return None
-    nc = -(-n // JAC_CHUNK)
-    dp = _pad_rows(d, nc * JAC_CHUNK - n)
-    return jax.tree_util.tree_map(lambda a: a.reshape((nc, JAC_CHUNK) + a.shape[1:]), dp)
-
-
-def _residual_jacobian(res, params: Array, d: _Data, dc: _Data | None):
-    """Residuals r (M,) and their forward-mode Jacobian J (M, P) of ``res(params, data)``.
-
-    Large data are processed in blocks of JAC_CHUNK rows (``lax.map``): each block's P
-    tangents stay in cache, measured ~2× faster than one pass over 1.46 M samples.
-    """
-    if dc is None:
-        return res(params, d), jax.jacfwd(res)(params, d)
-    r, J = jax.lax.map(lambda dd: (res(params, dd), jax.jacfwd(res)(params, dd)), dc)
-    m = d.y.size
-    return r.reshape(-1)[:m], J.reshape(-1, params.shape[0])[:m]
-
-
 def _solve(cfg: _Config, base: AbstractBRDF, d: _Data, u0: Array, with_jtj: bool = False):
     """One least-squares solve from ``u0``: (u, result code, steps), and with ``with_jtj``
     (LM only) JᵀJ of the residuals w.r.t. u at the returned point (the solver's last
     accepted point, whose normal matrix the LM descent keeps).
 
-    The residual handed to optimistix carries its Jacobian through a ``custom_jvp``: the
-    linearisation optimistix takes at every trial point stores just J (M × P), not every
-    intermediate of the model, which keeps the solver's loop state small at large N.
+    The residual handed to optimistix is rematerialised (``jax.checkpoint``): the
+    linearisation optimistix takes at every trial point then stores only u, not every
+    intermediate of the model (its products J·δ, used by the trust region's predicted
+    reduction, recompute the model), which keeps the loop state small at large N. The LM
+    descent gets JᵀJ from :func:`_normal_equations` instead of from that linearisation.
     """
     loss = LOSSES[cfg.loss]
 
-    def res(u, dd):
-        return _residual(loss, _model_from_u(cfg, base, u), dd).reshape(-1)
+    @jax.checkpoint
+    def residual(u):
+        return _residual(loss, _model_from_u(cfg, base, u), d).reshape(-1)
 
     if cfg.n_free == 0:
         return u0, jnp.array(0, dtype=jnp.int32), jnp.array(0)
     assert not with_jtj or cfg.solver == "lm"
-    dc = _chunked(d)
-
-    @jax.custom_jvp
-    def residual(u):
-        return res(u, d)
-
-    @residual.defjvp
-    def residual_jvp(primals, tangents):
-        (u,), (t,) = primals, tangents
-        r, J = _residual_jacobian(res, u, d, dc)
-        return r, J @ t
 
     def fn(u, args):
         return residual(u)
 
-    sol = optx.least_squares(fn, _make_solver(cfg), u0, max_steps=cfg.max_steps, throw=False)
+    sol = optx.least_squares(fn, _make_solver(cfg, base, d), u0, max_steps=cfg.max_steps,
+                             throw=False)
     out = sol.value, jnp.asarray(sol.result._value, dtype=jnp.int32), sol.stats["num_steps"]
     if with_jtj:
         return (*out, sol.state.descent_state.jtj)
@@ -524,15 +582,11 @@ def _program_body(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u, extra_u, c
         steps_s = jnp.zeros_like(steps_s)  # no separate start-finding stage
     x = _u_to_x(cfg, u_f)
 
-    def r_of_x(x, dd):
-        return _residual(loss, _model_from_x(cfg, base, x), dd).reshape(-1)
-
     model = _model_from_x(cfg, base, x)
     f = _model_values(model, d)
     r = _residual(loss, model, d)
     def h_direct():
-        _, J = _residual_jacobian(r_of_x, x, d, _chunked(d))
-        return J.T @ J
+        return _normal_equations(cfg, base, d, x, jnp.ones_like(x))[0]
 
     if cfg.n_free and H_u is not None:
         # Reuse the solver's JᵀJ (w.r.t. u, at u_f): J_x = J_u diag(du/dx) since each x_i
@@ -558,7 +612,7 @@ _program = eqx.filter_jit(_program_body)
 
 # --- the single-fit program, serialised (jax.export) next to the compilation cache ---------
 EXPORT_SUBDIR = "brdffit-programs"  # under jax's compilation cache dir
-FAST_COMPILE_N = JAC_CHUNK  # up to this many samples, the cached program compiles fast
+FAST_COMPILE_N = 32768  # up to this many samples, the cached program compiles fast
 _EXPORTED: dict[str, Any] = {}  # key -> jitted call of the deserialised program (per process)
 _SOURCES_DIGEST: list[str] = []  # hash of brdffit's sources, computed once per process
 
