@@ -69,6 +69,7 @@ RTOL = 1e-8  # relative tolerance on parameter and residual changes (Cauchy test
 ATOL = 1e-10  # absolute tolerance of the same test
 MAX_STEPS = 256  # solver steps per solve (rejected steps included)
 TRUST_HIGH_CUTOFF = 0.5  # grow the LM trust region when ratio > this (optimistix: 0.99)
+NULL_STEP_RTOL = 1e-13  # a step changing the cost by less (relative) is a null step
 NORMAL_BLOCK = 65536  # rows per block of the streamed JᵀJ evaluation at large N (cache-sized)
 REUSE_MIN_SLOPE = 1e-6  # |dx/du| below this (relative): recompute the final Jacobian
 NORMAL_RIDGE = 1e-13  # relative ridge keeping JᵀJ + λI positive definite (rank-deficient J)
@@ -335,6 +336,24 @@ class _NormalDampedNewtonDescent(optx.AbstractDescent):
         )
 
 
+class _TrustRegion(optx.ClassicalTrustRegion):
+    """optimistix's classical trust region, plus: a step whose change of the cost is within
+    rounding (|Δcost| ≤ NULL_STEP_RTOL · cost) is accepted, so that the Cauchy termination
+    test runs on it; its trust radius still shrinks as after a rejection.
+
+    Measured (Cook–Torrance, 1.46 M samples): at the optimum every further step changes the
+    cost by 0 (all 16 digits) while the predicted reduction is ~1e-20, so the plain search
+    rejected 7 steps in a row (each a full residual pass) before giving up.
+    """
+
+    def step(self, first_step, y, y_eval, f_info, f_eval_info, state):
+        size, accept, result, new_state = super().step(
+            first_step, y, y_eval, f_info, f_eval_info, state)
+        f_min = f_info.as_min()
+        null = jnp.abs(f_eval_info.as_min() - f_min) <= NULL_STEP_RTOL * jnp.abs(f_min)
+        return size, accept | null, result, new_state
+
+
 def _quiet(**kwargs) -> None:
     """optimistix's verbose hook: print nothing."""
 
@@ -347,7 +366,7 @@ class _NormalLevenbergMarquardt(optx.AbstractGaussNewton):
     atol: float
     descent: _NormalDampedNewtonDescent
     norm: Any = optx.max_norm
-    search: Any = optx.ClassicalTrustRegion(high_cutoff=TRUST_HIGH_CUTOFF)
+    search: Any = _TrustRegion(high_cutoff=TRUST_HIGH_CUTOFF)
     verbose: Any = _quiet
 
 
@@ -729,6 +748,7 @@ def _run_program(prob: "_Problem") -> dict:
 
 
 _geometry_jit = jax.jit(geometry)  # once per measurement, compiled (eager ops are slow)
+
 
 
 @eqx.filter_jit
