@@ -262,16 +262,17 @@ def _normal_equations(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv
     if nb < 2:
         return _normal_block(cfg, base, d, x, dxdv)
     m = nb * NORMAL_BLOCK
-    blocks = jax.tree_util.tree_map(
-        lambda a: a[:m].reshape((nb, NORMAL_BLOCK) + a.shape[1:]), d)
 
-    def add(acc, db):
+    def add(acc, i):
+        # each block sliced inside the loop (slicing all blocks up front copies the data)
+        db = jax.tree_util.tree_map(
+            lambda a: jax.lax.dynamic_slice_in_dim(a, i * NORMAL_BLOCK, NORMAL_BLOCK), d)
         h, g = _normal_block(cfg, base, db, x, dxdv)
         return (acc[0] + h, acc[1] + g), None
 
     p = cfg.n_free
     zero = (jnp.zeros((p, p), x.dtype), jnp.zeros((p,), x.dtype))
-    h, g = jax.lax.scan(add, zero, blocks)[0]
+    h, g = jax.lax.scan(add, zero, jnp.arange(nb))[0]
     if m < n:
         ht, gt = _normal_block(cfg, base, jax.tree_util.tree_map(lambda a: a[m:], d), x, dxdv)
         h, g = h + ht, g + gt
@@ -337,14 +338,28 @@ class _NormalDampedNewtonDescent(optx.AbstractDescent):
 
 
 class _TrustRegion(optx.ClassicalTrustRegion):
-    """optimistix's classical trust region, plus: a step whose change of the cost is within
-    rounding (|Δcost| ≤ NULL_STEP_RTOL · cost) is accepted, so that the Cauchy termination
-    test runs on it; its trust radius still shrinks as after a rejection.
+    """optimistix's classical trust region (ratio of actual to predicted reduction), with
+    two changes for the normal-equation LM:
 
-    Measured (Cook–Torrance, 1.46 M samples): at the optimum every further step changes the
-    cost by 0 (all 16 digits) while the predicted reduction is ~1e-20, so the plain search
-    rejected 7 steps in a row (each a full residual pass) before giving up.
+    - the predicted reduction of a step δ from the last accepted point is the quadratic
+      model δᵀJᵀr + ½ δᵀJᵀJδ from that point's normal equations (``jtj``, ``jtr``: the LM
+      descent's state), exactly optimistix's ½(‖Jδ + r‖² − ‖r‖²) but without a pass over
+      the data (optimistix evaluates J·δ, a Jacobian-vector product at N samples);
+    - a step whose change of the cost is within rounding (|Δcost| ≤ NULL_STEP_RTOL · cost)
+      is accepted, so that the Cauchy termination test runs on it; its trust radius still
+      shrinks as after a rejection. Measured (Cook–Torrance, 1.46 M samples): at the
+      optimum further steps change the cost by 0 (all 16 digits) while the predicted
+      reduction is ~1e-20, and the plain search rejected 7 steps in a row (each a full
+      residual pass) before giving up.
     """
+
+    jtj: Array | None = None
+    jtr: Array | None = None
+
+    def predict_reduction(self, y_diff, f_info):
+        if self.jtj is None:
+            return super().predict_reduction(y_diff, f_info)
+        return y_diff @ self.jtr + 0.5 * (y_diff @ (self.jtj @ y_diff))
 
     def step(self, first_step, y, y_eval, f_info, f_eval_info, state):
         size, accept, result, new_state = super().step(
@@ -368,6 +383,15 @@ class _NormalLevenbergMarquardt(optx.AbstractGaussNewton):
     norm: Any = optx.max_norm
     search: Any = _TrustRegion(high_cutoff=TRUST_HIGH_CUTOFF)
     verbose: Any = _quiet
+
+    def step(self, fn, y, args, options, state, tags):
+        # optimistix's Gauss–Newton step, with the trust region given the normal equations
+        # of the last accepted point (the descent state) for its predicted reduction.
+        ds = state.descent_state
+        search = _TrustRegion(high_cutoff=self.search.high_cutoff, jtj=ds.jtj, jtr=ds.jtr)
+        bound = _NormalLevenbergMarquardt(rtol=self.rtol, atol=self.atol, descent=self.descent,
+                                          norm=self.norm, search=search, verbose=self.verbose)
+        return super(_NormalLevenbergMarquardt, bound).step(fn, y, args, options, state, tags)
 
 
 def _make_solver(cfg: _Config, base: AbstractBRDF, d: _Data):
@@ -406,9 +430,10 @@ def _solve(cfg: _Config, base: AbstractBRDF, d: _Data, u0: Array, with_jtj: bool
     """
     loss = LOSSES[cfg.loss]
 
-    @jax.checkpoint
     def residual(u):
         return _residual(loss, _model_from_u(cfg, base, u), d).reshape(-1)
+
+    residual = jax.checkpoint(residual)  # the linearisation stores u, not intermediates
 
     if cfg.n_free == 0:
         return u0, jnp.array(0, dtype=jnp.int32), jnp.array(0)
