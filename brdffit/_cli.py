@@ -357,7 +357,12 @@ def fit_cmd(
     out = _check_output(output, force)
     measurement = _select(_read(paths[0], fmt), channels, str(paths[0]))
     enable_compilation_cache()
-    from ._fit import fit
+    from ._fit import ONE_OFF_SINGLE_STAGE_N, fit
+
+    if measurement.n_samples <= ONE_OFF_SINGLE_STAGE_N:
+        # A one-off fit of a small file is dominated by compiling: find the starts on all
+        # samples (one solver stage, not a subsample stage + a full-data stage).
+        options["subsample"] = measurement.n_samples
     from ._report import result_json_dict
 
     with _errors(), _status(f"fitting {cls.NAME} to {paths[0].name}"):

@@ -82,14 +82,18 @@ class Param(NamedTuple):
         return self.lower + jnp.maximum(jnp.exp(u), BOUND_MARGIN * max(abs(self.lower), 1.0))
 
     def to_unconstrained(self, x: ArrayLike) -> Array:
-        """Inverse of :meth:`to_physical`; values on a bound are pulled inside slightly."""
-        x = jnp.asarray(x)
+        """Inverse of :meth:`to_physical`; values on a bound are pulled inside slightly.
+
+        NumPy in, NumPy out (host-side starts: no small XLA programs to compile); JAX
+        arrays and tracers stay in JAX."""
+        xp = jnp if isinstance(x, jax.Array) else np
+        x = xp.asarray(x, dtype=float) if xp is np else x
         if self.bounded_above:
             span = self.upper - self.lower
-            t = jnp.clip((x - self.lower) / span, BOUND_MARGIN, 1.0 - BOUND_MARGIN)
-            return jnp.log(t) - jnp.log1p(-t)
+            t = xp.clip((x - self.lower) / span, BOUND_MARGIN, 1.0 - BOUND_MARGIN)
+            return xp.log(t) - xp.log1p(-t)
         scale = max(abs(self.lower), 1.0)
-        return jnp.log(jnp.maximum(x - self.lower, BOUND_MARGIN * scale))
+        return xp.log(xp.maximum(x - self.lower, BOUND_MARGIN * scale))
 
     def spread(self, k: int) -> np.ndarray:
         """``k`` deterministic starting values spread over the range (for multi-starts)."""

@@ -656,6 +656,10 @@ _program = eqx.filter_jit(_program_body)
 
 # --- the single-fit program, serialised (jax.export) next to the compilation cache ---------
 EXPORT_SUBDIR = "brdffit-programs"  # under jax's compilation cache dir
+# A one-off fit (the CLI, one file) of at most this many samples finds its starts on all
+# samples: one solver stage to trace and compile instead of two. Measured, N = 10⁴, empty
+# cache: export 1.07 → 0.85 s, compile 1.92 → 1.41 s; the fit itself ~15 ms slower.
+ONE_OFF_SINGLE_STAGE_N = 16384
 FAST_COMPILE_N = 32768  # up to this many samples, the cached program compiles fast
 _EXPORTED: dict[str, Any] = {}  # key -> jitted call of the deserialised program (per process)
 _SOURCES_DIGEST: list[str] = []  # hash of brdffit's sources, computed once per process
