@@ -73,6 +73,8 @@ NULL_STEP_RTOL = 1e-13  # a step changing the cost by less (relative) is a null 
 NORMAL_BLOCK = 65536  # rows per block of the streamed JᵀJ evaluation at large N (cache-sized)
 REUSE_MIN_SLOPE = 1e-6  # |dx/du| below this (relative): recompute the final Jacobian
 NORMAL_RIDGE = 1e-13  # relative ridge keeping JᵀJ + λI positive definite (rank-deficient J)
+START_RTOL = 1e-5  # tolerance of the start solves on a subsample (see _program_body)
+START_ATOL = 1e-8
 SUBSAMPLE = 4096  # values used for the grid and the multi-start batch
 GRID_POINTS = 48  # points of the grid over the shape parameters (all dimensions together)
 N_STARTS = 4  # solver starts taken from the best grid points
@@ -251,7 +253,8 @@ def _normal_block(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv: Ar
             rows.append(col * dxdv[s.start + j])
     Jt = jnp.stack(rows).reshape(len(rows), -1)  # (P, N·C)
     Jt = jnp.where(jnp.isfinite(Jt), Jt, 0.0)
-    return Jt @ Jt.T, Jt @ r.reshape(-1)
+    Jr = Jt.T  # (N·C, P) row layout: measured 640 vs 740 ms per MERL-size fit
+    return Jr.T @ Jr, Jr.T @ r.reshape(-1)
 
 
 def _normal_equations(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv: Array):
@@ -579,6 +582,17 @@ def _grid_values(p: Param, k: int) -> np.ndarray:
     return p.lower + base * np.logspace(*UNBOUNDED_DECADES, k)
 
 
+def _subsample_rows(mask: np.ndarray, n_sub: int) -> np.ndarray:
+    """Rows of ``n_sub`` fitted samples, evenly strided over the valid ones (host side: the
+    same rows as :func:`_subsample`, without a nonzero pass over the data in the program —
+    measured 38 ms at 1.46 M samples)."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    if rows.size == 0:
+        rows = np.zeros(1, dtype=np.int64)
+    pos = np.floor(np.arange(n_sub) * ((rows.size - 1) / max(n_sub - 1, 1))).astype(np.int64)
+    return rows[pos].astype(np.int32)
+
+
 def _subsample(d: _Data, n_sub: int) -> _Data:
     """``n_sub`` fitted samples, evenly strided over the valid ones (static size)."""
     n = d.y.shape[0]
@@ -591,14 +605,20 @@ def _subsample(d: _Data, n_sub: int) -> _Data:
 
 
 # --- the compiled program ------------------------------------------------------------------
-def _program_body(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u, extra_u, columns=None):
+def _program_body(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u, extra_u, columns=None,
+                  sub_rows=None):
     """Starts → batch of solves on the subsample → refinement on all data → final Jacobian.
 
     ``columns``: the start grid's model columns (:func:`_grid_columns`), when a batch
     sharing one geometry has computed them once for all items (no subsampling then).
     """
     loss = LOSSES[cfg.loss]
-    sub = _subsample(d, cfg.n_sub) if cfg.n_sub < cfg.n_total else d
+    if cfg.n_sub >= cfg.n_total:
+        sub = d
+    elif sub_rows is not None:  # rows chosen on the host (_subsample_rows)
+        sub = jax.tree_util.tree_map(lambda a: a[sub_rows], d)
+    else:
+        sub = _subsample(d, cfg.n_sub)
     starts = [] if extra_u is None else [extra_u]
     if cfg.n_grid_starts:
         u_grid, c_grid = _grid_starts(cfg, base, sub, grid_u, columns)
@@ -607,7 +627,11 @@ def _program_body(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u, extra_u, c
     u0 = jnp.concatenate(starts, axis=0)
     # The starts run as one batch inside this program; lax.map (not vmap) so that each
     # start stops at its own step count and the while-loop is compiled once.
-    u_s, res_s, steps_s = jax.lax.map(lambda u: _solve(cfg, base, sub, u), u0)
+    # Starts on a subsample only need their basin: its optimum differs from the full data's
+    # by sampling noise far above RTOL, so they stop at the looser START_RTOL.
+    cfg_s = cfg if cfg.n_sub >= cfg.n_total else dataclasses.replace(
+        cfg, rtol=max(cfg.rtol, START_RTOL), atol=max(cfg.atol, START_ATOL))
+    u_s, res_s, steps_s = jax.lax.map(lambda u: _solve(cfg_s, base, sub, u), u0)
     ok_s = jnp.all(jnp.isfinite(u_s), axis=1)
     u_s = jnp.where(ok_s[:, None], u_s, u0)  # never hand on a NaN: fall back to the start
     cost_s = jax.vmap(lambda u: _cost(loss, _model_from_u(cfg, base, u), sub))(u_s)
@@ -744,25 +768,26 @@ def _run_program(prob: "_Problem") -> dict:
 
     def traced() -> dict:
         if data.g is None:
-            return _program_geometry(cfg, base, data, grid_u, extra_u, prob.wi, prob.wo)
-        return _program(cfg, base, data, grid_u, extra_u)
+            return _program_geometry(cfg, base, data, grid_u, extra_u, prob.wi, prob.wo,
+                                     prob.sub_rows)
+        return _program(cfg, base, data, grid_u, extra_u, sub_rows=prob.sub_rows)
 
     folder = _export_dir()
     if folder is None or not cfg.cls.__module__.startswith("brdffit."):
         return traced()
     try:
-        dyn, static = eqx.partition((base, data, grid_u, extra_u, prob.wi, prob.wo),
+        dyn, static = eqx.partition((base, data, grid_u, extra_u, prob.wi, prob.wo, prob.sub_rows),
                                     eqx.is_array)
         leaves, treedef = jax.tree_util.tree_flatten(dyn)
         key = _export_key(cfg, static, treedef, leaves)
         call = _EXPORTED.get(key)
         if call is None:
             def flat(*xs):
-                b, d, gu, eu, wi, wo = eqx.combine(jax.tree_util.tree_unflatten(treedef, xs),
+                b, d, gu, eu, wi, wo, rows = eqx.combine(jax.tree_util.tree_unflatten(treedef, xs),
                                                    static)
                 if d.g is None:
                     d = d._replace(g=geometry(wi, wo))
-                return _program_body(cfg, b, d, gu, eu)
+                return _program_body(cfg, b, d, gu, eu, sub_rows=rows)
 
             exp = _load_or_export(os.path.join(folder, key + ".jaxexport"), flat, leaves)
             # Small data: compiling dominates a one-off fit; XLA's backend optimisation level
@@ -781,10 +806,11 @@ _geometry_jit = jax.jit(geometry)  # once per measurement, compiled (eager ops a
 
 
 @eqx.filter_jit
-def _program_geometry(cfg: _Config, base, d: _Data, grid_u, extra_u, wi, wo):
+def _program_geometry(cfg: _Config, base, d: _Data, grid_u, extra_u, wi, wo, sub_rows=None):
     """:func:`_program_body` with the geometry computed inside the program (``d.g`` None):
     one compiled program less, and XLA computes only the fields the model uses."""
-    return _program_body(cfg, base, d._replace(g=geometry(wi, wo)), grid_u, extra_u)
+    return _program_body(cfg, base, d._replace(g=geometry(wi, wo)), grid_u, extra_u,
+                         sub_rows=sub_rows)
 
 
 @eqx.filter_jit
@@ -828,6 +854,7 @@ class _Problem:
     n_orig: int  # samples before padding (pad_to)
     wi: Any = None  # (N, 3) device directions when the geometry is deferred (data.g None)
     wo: Any = None
+    sub_rows: Any = None  # (n_sub,) rows of the start-finding subsample (None: all rows)
 
 
 def _as_model_instance(model) -> tuple[type, AbstractBRDF | None]:
@@ -1022,6 +1049,7 @@ def _prepare(
         labels=labels, loss=loss_obj, n_starts=len(extra) + max(n_grid, 0),
         cos_i=measurement.wi[:, 2].copy(), cos_o=measurement.wo[:, 2].copy(), n_orig=n_orig,
         wi=wi if defer_geometry else None, wo=wo if defer_geometry else None,
+        sub_rows=jnp.asarray(_subsample_rows(mask, n_sub)) if n_sub < n else None,
     )
 
 
