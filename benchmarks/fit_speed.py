@@ -22,7 +22,8 @@ Methods:
 The floor of a brdffit fit is (solver steps of its full-data solve) × (one jitted evaluation
 of the residual and the fit's own exact Jacobian products JᵀJ, Jᵀr at that N — the function
 the LM descent calls at every accepted point): the work any Levenberg–Marquardt with that
-step count must do. The start stage (grid and starts on ≤ 4 096 samples) is outside it. Peak memory is the peak RSS (VmHWM) of a fresh process that
+step count must do. The start stage (grid and starts on ≤ 4 096 samples) is outside it.
+Peak memory is the peak RSS (VmHWM) of a fresh process that
 builds the MERL-size data and fits it. The CLI rows run ``python -m brdffit fit FILE -o OUT`` as a
 fresh process with an empty and then a warm ``BRDFFIT_CACHE_DIR``.
 """
