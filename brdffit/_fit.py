@@ -406,20 +406,6 @@ def _make_solver(cfg: _Config, base: AbstractBRDF, d: _Data):
     return optx.Dogleg(rtol=cfg.rtol, atol=cfg.atol)
 
 
-def _pad_rows(d: _Data, k: int) -> _Data:
-    """``d`` with ``k`` masked rows appended (normal incidence, never fitted: r = 0, J = 0)."""
-    if k == 0:
-        return d
-
-    def pad(a, fill):
-        return jnp.concatenate([a, jnp.full((k,) + a.shape[1:], fill, a.dtype)])
-
-    g = Geometry(*[pad(a, 0.0 if name == "theta_h" else 1.0)
-                   for name, a in zip(Geometry._fields, d.g, strict=True)])
-    return _Data(g, pad(d.y, 1.0), pad(d.sigma, 1.0), pad(d.cos_i, 1.0), pad(d.weight, 1.0),
-                 pad(d.mask, False))
-
-
 def _solve(cfg: _Config, base: AbstractBRDF, d: _Data, u0: Array, with_jtj: bool = False):
     """One least-squares solve from ``u0``: (u, result code, steps), and with ``with_jtj``
     (LM only) JᵀJ of the residuals w.r.t. u at the returned point (the solver's last
