@@ -670,6 +670,10 @@ EXPORT_SUBDIR = "brdffit-programs"  # under jax's compilation cache dir
 # samples: one solver stage to trace and compile instead of two. Measured, N = 10⁴, empty
 # cache: export 1.07 → 0.85 s, compile 1.92 → 1.41 s; the fit itself ~15 ms slower.
 ONE_OFF_SINGLE_STAGE_N = 16384
+# Up to this many samples the geometry is computed inside the fit program (one compiled
+# program less: what matters for small one-off fits); above it by its own jitted call, which
+# measured faster in steady state (N = 10⁵: 26 + 2 ms instead of 34–38 ms; equal at MERL size).
+DEFER_GEOMETRY_N = 32768
 FAST_COMPILE_N = 32768  # up to this many samples, the cached program compiles fast
 _EXPORTED: dict[str, Any] = {}  # key -> jitted call of the deserialised program (per process)
 _SOURCES_DIGEST: list[str] = []  # hash of brdffit's sources, computed once per process
@@ -1024,7 +1028,9 @@ def _prepare(
         measurement.wi, measurement.wo, np.where(mask, y, 1.0),
         np.where(mask, sigma, 1.0) if sigma is not None else np.ones_like(y),
         measurement.wi[:, 2].copy(), w, mask, rows))
-    # Deferred: the serialised program computes it (one compiled program less).
+    # Deferred: the fit program computes it (one compiled program less; small data only).
+    if defer_geometry is None:
+        defer_geometry = n <= DEFER_GEOMETRY_N
     g = None if defer_geometry else _geometry_jit(wi, wo)
     data = _Data(g=g, y=y_d, sigma=sigma_d, cos_i=cos_i_d, weight=w_d, mask=mask_d)
     return _Problem(
@@ -1326,7 +1332,7 @@ def fit(
         measurement, model, loss=loss, fixed=fixed, init=init, starts=starts,
         max_theta=max_theta, weights=weights, solver=solver, rtol=rtol, atol=atol,
         max_steps=max_steps, subsample=subsample, pad_to=pad_to,
-        defer_geometry=True,
+        defer_geometry=None,
     )
     out = _run_program(prob)
     out = jax.tree_util.tree_map(np.asarray, out)

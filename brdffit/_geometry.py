@@ -195,17 +195,29 @@ class Geometry(NamedTuple):
 
 def geometry(wi: ArrayLike, wo: ArrayLike) -> Geometry:
     """Compute the :class:`Geometry` of direction pairs ``wi``, ``wo`` (shape (..., 3))."""
+    # Written out per component (the same formulas as half_vector, reflect and dot, in
+    # the same order of operations): XLA then fuses them into elementwise loops instead of
+    # reductions over a trailing axis of 3 — measured 10⁵ pairs, inside a fit: ~8 ms less.
     wi = jnp.asarray(wi)
     wo = jnp.asarray(wo)
-    h = half_vector(wi, wo)
-    theta_h, _ = direction_to_spherical(h)
-    wr = reflect(wi)
+    xi, yi, zi = wi[..., 0], wi[..., 1], wi[..., 2]
+    xo, yo, zo = wo[..., 0], wo[..., 1], wo[..., 2]
+    hx, hy, hz = xi + xo, yi + yo, zi + zo
+    n2 = hx * hx + hy * hy + hz * hz
+    ok = n2 > EPS_NORM
+    inv = jnp.where(ok, 1.0 / jnp.sqrt(jnp.where(ok, n2, 1.0)), 0.0)
+    hx = jnp.where(ok, hx * inv, NORMAL[0])
+    hy = jnp.where(ok, hy * inv, NORMAL[1])
+    hz = jnp.where(ok, hz * inv, NORMAL[2])
+    theta_h = _atan2_safe(safe_sqrt(hx**2 + hy**2), hz)
+    # ωr = reflect(ωi) = 2 zi n − ωi = (−xi, −yi, 2zi − zi)
+    rx, ry, rz = 0.0 - xi, 0.0 - yi, 2.0 * zi - zi
     return Geometry(
-        cos_theta_i=wi[..., 2],
-        cos_theta_o=wo[..., 2],
-        cos_theta_h=h[..., 2],
-        cos_theta_d=jnp.clip(dot(wi, h), -1.0, 1.0),
-        cos_alpha=jnp.clip(dot(wr, wo), 0.0, 1.0),
+        cos_theta_i=zi,
+        cos_theta_o=zo,
+        cos_theta_h=hz,
+        cos_theta_d=jnp.clip(xi * hx + yi * hy + zi * hz, -1.0, 1.0),
+        cos_alpha=jnp.clip(rx * xo + ry * yo + rz * zo, 0.0, 1.0),
         theta_h=theta_h,
     )
 
