@@ -249,6 +249,25 @@ def jacobian_eval_time(meas, repeats: int) -> float:
     return statistics.median(ts)
 
 
+def start_stage_floor(meas, t_eval: float, repeats: int) -> float:
+    """The floor counting *every* solver step: the start solves (all of them, at the
+    subsample size, or at N when the starts run on all data) plus the full-data solve."""
+    import jax
+
+    import brdffit._fit as F  # noqa: N812
+
+    prob = F._prepare(meas, "cook-torrance", loss="relative", fixed=None, init=None,
+                      starts=None, max_theta=None, weights=None, solver="lm", rtol=F.RTOL,
+                      atol=F.ATOL, max_steps=F.MAX_STEPS, subsample=F.SUBSAMPLE)
+    out = jax.tree_util.tree_map(int, {k: v for k, v in F._run_program(prob).items()
+                                       if k in ("steps", "steps_starts_all")})
+    if prob.cfg.n_sub >= prob.cfg.n_total:  # one stage: the full-data solve is a start
+        return out["steps_starts_all"] * t_eval
+    sub = F.SUBSAMPLE
+    small = measurement(meas.wi[:sub], meas.wo[:sub], meas.values[:sub])
+    return out["steps_starts_all"] * jacobian_eval_time(small, repeats) + out["steps"] * t_eval
+
+
 def timed(fn, repeats: int):
     """(median wall, first info, list of walls) of ``repeats`` calls of fn() → (wall, info)."""
     walls, info = [], None
@@ -412,7 +431,8 @@ def main(argv=None) -> int:
         speed[("brdffit", n)] = wb
         t_eval = jacobian_eval_time(meas, 5 if n < MERL_N else 3)
         floor = ib["steps"] * t_eval
-        floors.append((case, ib["steps"], t_eval, floor, wb))
+        floors.append((case, ib["steps"], t_eval, floor, wb,
+                       start_stage_floor(meas, t_eval, 5)))
         del g, wi, wo, y, meas
 
     # Three channels, shared shape parameters.
@@ -428,7 +448,8 @@ def main(argv=None) -> int:
     add(case, "scipy-FD", wf3, cfg["rgb_scipy_repeats"], if3, wb3)
     add(case, "scipy-exact", we3, cfg["rgb_scipy_repeats"], ie3, wb3)
     t_eval3 = jacobian_eval_time(meas, 3)
-    floors.append((case, ib3["steps"], t_eval3, ib3["steps"] * t_eval3, wb3))
+    floors.append((case, ib3["steps"], t_eval3, ib3["steps"] * t_eval3, wb3,
+                   start_stage_floor(meas, t_eval3, 5)))
     del g, wi, wo, y, meas
 
     # Batch of small fits sharing one geometry (per-texel case).
@@ -504,7 +525,7 @@ def main(argv=None) -> int:
                fmt_time(cli["warm"]), cli["warm"] <= 3)
         target(f"cold CLI, empty cache ≤ 5 s (N = {nfmt(cfg['cli_n'])})",
                fmt_time(cli["cold"]), cli["cold"] <= 5)
-    for case, _steps, _t_eval, floor, wall in floors:
+    for case, _steps, _t_eval, floor, wall, _floor_all in floors:
         if "N = 1 000" not in case and "N = 500" not in case:
             target(f"within 2× of floor: {case}", f"{wall / floor:.2f}×", wall <= 2 * floor)
 
@@ -521,10 +542,15 @@ def main(argv=None) -> int:
         "|---|---|---|---|---|---|---|---|---|",
         *rows, "",
         "### Floor: steps × one residual + Jacobian evaluation", "",
-        "| case | full-data steps | one r + J evaluation | floor | brdffit fit | fit / floor |",
-        "|---|---|---|---|---|---|",
-        *[f"| {c} | {s} | {fmt_time(t)} | {fmt_time(f)} | {fmt_time(w)} | {w / f:.2f}× |"
-          for c, s, t, f, w in floors], "",
+        "| case | full-data steps | one r + J evaluation | floor | brdffit fit | fit / floor "
+        "| floor with every start's steps | fit / that |",
+        "|---|---|---|---|---|---|---|---|",
+        *[f"| {c} | {s} | {fmt_time(t)} | {fmt_time(f)} | {fmt_time(w)} | {w / f:.2f}× "
+          f"| {fmt_time(fa)} | {w / fa:.2f}× |"
+          for c, s, t, f, w, fa in floors], "",
+        "The targets use the first floor (the full-data solve only); the second adds the "
+        "steps of all starts (4 by default), each at the size it ran on (≤ 4 096 samples, or "
+        "N when the starts run on all data), i.e. all solver work the fit does.", "",
         "### Fresh processes", "",
         "| what | value |", "|---|---|",
         *[f"| peak RSS, fit of N = {nfmt(cfg['rss_n'])} × {c} channel{'s' * (c > 1)} (data + "

@@ -618,6 +618,7 @@ def _program_body(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u, extra_u, c
     cfg_s = cfg if cfg.n_sub >= cfg.n_total else dataclasses.replace(
         cfg, rtol=max(cfg.rtol, START_RTOL), atol=max(cfg.atol, START_ATOL))
     u_s, res_s, steps_s = jax.lax.map(lambda u: _solve(cfg_s, base, sub, u), u0)
+    steps_all = jnp.sum(steps_s)
     ok_s = jnp.all(jnp.isfinite(u_s), axis=1)
     u_s = jnp.where(ok_s[:, None], u_s, u0)  # never hand on a NaN: fall back to the start
     cost_s = jax.vmap(lambda u: _cost(loss, _model_from_u(cfg, base, u), sub))(u_s)
@@ -657,6 +658,7 @@ def _program_body(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u, extra_u, c
         H = jnp.zeros((0, 0))
     return {
         "u": u_f, "x": x, "result": res_f, "steps": steps_f, "steps_start": steps_s[best],
+        "steps_starts_all": steps_all,  # every start's steps (diagnostics: benchmarks' floor)
         "f": f, "r": r, "H": H, "cost": 0.5 * jnp.sum(r * r),
         "lobe_samples": _lobe_sample_count(model, d),
     }
