@@ -32,6 +32,11 @@ model f_r(ωi → ωo; p) minimising ½ Σ r(f_model, f_meas)² for a residual r
    program over a batch with ``lax.map`` (chunks of ``chunk_size`` vectorised), not a
    Python loop of compiles nor a ``vmap`` of whole while-loops.
 
+The parts live in small modules: ``_fit_problem`` (the static description and the flat
+parameter vector), ``_fit_start`` (item 3), ``_fit_solver`` (item 4) and ``_fit_cache``
+(the serialised program of item 5); this module assembles the program, prepares problems
+from measurements, turns outputs into results and holds the public API.
+
 Uncertainties: with J the Jacobian of the residuals with respect to the *physical* free
 parameters at the optimum, Cov = s² (JᵀJ)⁻¹ with s² = 1 for the noise-normalised ``chi2``
 loss and s² = Σr²/(n − P) otherwise (Press et al., *Numerical Recipes* §15.5–15.6). Model
@@ -40,13 +45,12 @@ when they are in units of σ; otherwise (unknown variance, profiled out)
 AIC = n ln(Σr²/n) + 2P and BIC = n ln(Σr²/n) + P ln n (Burnham & Anderson 2002, §2.2).
 """
 
-import contextlib
 import dataclasses
 import itertools
 import math
 import time
 from collections.abc import Mapping, Sequence
-from typing import Any, NamedTuple
+from typing import Any
 
 import equinox as eqx
 import jax
@@ -56,6 +60,23 @@ import optimistix as optx
 from jaxtyping import Array
 
 from ._constraints import Param
+from ._fit_cache import _EXPORTED, _export_dir, _export_key, _load_or_export
+from ._fit_cache import EXPORT_SUBDIR as EXPORT_SUBDIR  # re-exported (tests)
+from ._fit_problem import (
+    _Config,
+    _cost,
+    _Data,
+    _model_from_u,
+    _model_from_x,
+    _model_values,
+    _residual,
+    _set,
+    _Slot,
+    _u_to_x,
+)
+from ._fit_solver import _normal_equations, _solve
+from ._fit_solver import _NormalEquations as _NormalEquations  # re-exported (benchmarks)
+from ._fit_start import _grid_columns, _grid_starts, _grid_values, _subsample, _subsample_rows
 from ._geometry import Geometry, geometry, reflect, spherical_to_direction
 from ._losses import LOSSES, Loss, get_loss
 from ._measurement import Measurement
@@ -68,28 +89,18 @@ SOLVERS = ("lm", "gauss-newton", "dogleg")
 RTOL = 1e-8  # relative tolerance on parameter and residual changes (Cauchy test)
 ATOL = 1e-10  # absolute tolerance of the same test
 MAX_STEPS = 256  # solver steps per solve (rejected steps included)
-TRUST_HIGH_CUTOFF = 0.5  # grow the LM trust region when ratio > this (optimistix: 0.99)
-NULL_STEP_RTOL = 1e-13  # a step changing the cost by less (relative) is a null step
-NORMAL_BLOCK = 65536  # rows per block of the streamed JᵀJ (MERL: 67 ms; 4k–32k rows: 80–110)
 REUSE_MIN_SLOPE = 1e-6  # |dx/du| below this (relative): recompute the final Jacobian
-NORMAL_RIDGE = 1e-13  # relative ridge keeping JᵀJ + λI positive definite (rank-deficient J)
 START_RTOL = 1e-5  # tolerance of the start solves on a subsample (see _program_body)
 START_ATOL = 1e-8
 SUBSAMPLE = 4096  # values used for the grid and the multi-start batch
 GRID_POINTS = 48  # points of the grid over the shape parameters (all dimensions together)
 N_STARTS = 4  # solver starts taken from the best grid points
-CHUNK_SIZE = 1  # fits vectorised together inside fit_many's lax.map (1: a plain scan;
-# measured on 2 CPU cores: chunks of 16/64 were 1.5–2× slower, every fit of a chunk runs
-# as many steps as its slowest)
+CHUNK_SIZE = 1  # fits vectorised together inside fit_many's lax.map (1: a plain scan).
+# Every fit of a chunk runs as many steps as its slowest. Measured on 2 CPU cores, 1024 clean
+# Cook–Torrance fits of 10³ samples: chunks of 64 were ~1.4× faster (128: 1.1–1.4×, 256:
+# slower), but one hard item then holds up 63 others; a plain scan stays the default.
 BATCH_STARTS = 1  # fit_many's default number of starts (the best grid point): 2.3× the
 # throughput of fit's N_STARTS on 256 × 10³ Cook–Torrance fits, with the same optima
-# Grid of unbounded shape parameters (e.g. the Phong exponent): decades around the default.
-UNBOUNDED_DECADES = (-2.0, 3.0)
-# Start amplitudes are kept this far inside their range (the exp/sigmoid maps are flat at
-# a bound, where a solver could not move them again).
-AMP_MARGIN = 1e-3  # fraction of the range, bounded amplitudes
-AMP_FLOOR = 1e-4  # above the lower bound, unbounded amplitudes
-RIDGE = 1e-12  # relative ridge on the start's linear normal equations (empty lobes)
 RCOND = 1e-13  # eigenvalues of the scaled JᵀJ below this × the largest: not identifiable
 AT_BOUND = 1e-6  # relative distance to a bound reported as "at its bound"
 LOBE_MIN_SAMPLES = 5  # fewer samples inside the fitted lobe: lobe narrower than sampling
@@ -103,491 +114,6 @@ FAILURE_HINTS = (
     "matte surface). Try init=..., more starts=, fixed={...} for the parameter at its "
     "bound, a simpler model, or a larger max_steps."
 )
-
-
-# --- the static description of a problem -------------------------------------------------
-@dataclasses.dataclass(frozen=True)
-class _Slot:
-    """One free parameter's place in the flat vector."""
-
-    name: str
-    param: Param
-    start: int
-    size: int  # 1, or C for a per-channel parameter of a C-channel fit
-    channelled: bool  # the model field is a (C,) array
-    amplitude: bool  # enters the model linearly (per-channel parameters: kd, ks)
-
-
-@dataclasses.dataclass(frozen=True)
-class _Config:
-    """Everything static about a fit: one compile per distinct config and data shape."""
-
-    cls: type
-    slots: tuple[_Slot, ...]
-    n_channels: int
-    loss: str
-    solver: str
-    rtol: float
-    atol: float
-    max_steps: int
-    n_sub: int  # size of the start-finding subsample (== n_total: use all)
-    n_total: int
-    n_grid_starts: int  # solver starts taken from the grid (0: no grid)
-    shared_geometry: bool = False  # fit_many: one geometry for the whole batch
-
-    @property
-    def n_free(self) -> int:
-        return sum(s.size for s in self.slots)
-
-
-class _Data(NamedTuple):
-    """Device arrays of one measurement; every leaf has the sample axis first."""
-
-    g: Geometry
-    y: Array  # (N, C) measured values (1 where not fitted)
-    sigma: Array  # (N, C) σ (1 where unknown)
-    cos_i: Array  # (N,) cos θi (for the cosine-weighted losses)
-    weight: Array  # (N, C) sample weights
-    mask: Array  # (N, C) bool: fitted
-
-
-# --- building models from the flat vector -------------------------------------------------
-def _set(model: AbstractBRDF, names: Sequence[str], values: Sequence[Array]) -> AbstractBRDF:
-    if not names:
-        return model
-    return eqx.tree_at(lambda m: tuple(getattr(m, n) for n in names), model, tuple(values))
-
-
-def _slot_value(slot: _Slot, x: Array) -> Array:
-    return x if slot.channelled else x[0]
-
-
-def _model_from_u(cfg: _Config, base: AbstractBRDF, u: Array) -> AbstractBRDF:
-    vals = [
-        _slot_value(s, s.param.to_physical(u[s.start : s.start + s.size])) for s in cfg.slots
-    ]
-    return _set(base, [s.name for s in cfg.slots], vals)
-
-
-def _model_from_x(cfg: _Config, base: AbstractBRDF, x: Array) -> AbstractBRDF:
-    vals = [_slot_value(s, x[s.start : s.start + s.size]) for s in cfg.slots]
-    return _set(base, [s.name for s in cfg.slots], vals)
-
-
-def _u_to_x(cfg: _Config, u: Array) -> Array:
-    if not cfg.slots:
-        return u
-    return jnp.concatenate(
-        [s.param.to_physical(u[s.start : s.start + s.size]) for s in cfg.slots]
-    )
-
-
-def _model_values(model: AbstractBRDF, d: _Data) -> Array:
-    f = model.evaluate(d.g)
-    if f.ndim == 1:
-        f = f[:, None]
-    return jnp.broadcast_to(f, d.y.shape)
-
-
-def _residual(loss: Loss, model: AbstractBRDF, d: _Data) -> Array:
-    """(N, C) residuals of the loss, 0 where a value is not fitted."""
-    f = _model_values(model, d)
-    r = loss.residual(f, d.y, d.sigma, d.cos_i[:, None], d.weight)
-    return jnp.where(d.mask, r, 0.0)
-
-
-def _cost(loss: Loss, model: AbstractBRDF, d: _Data) -> Array:
-    r = _residual(loss, model, d)
-    return 0.5 * jnp.sum(r * r)
-
-
-# --- the Jacobian, reduced to the normal equations -----------------------------------------
-def _slot_tangents(cfg: _Config, model: AbstractBRDF, d: _Data):
-    """Model values f (N, C) and their derivatives along every slot, T (K, N, C).
-
-    One tangent per *slot*, not per free parameter: a per-channel parameter's tangent is
-    all-ones over its channels, and since channel c of every registered model depends only
-    on the channel-c amplitudes (f_c = f_c(kd_c, ks_c, shape)), T[k][:, c] is exactly
-    ∂f_c/∂a_c. A 3-channel Cook–Torrance fit thus needs 4 tangents, not 8. The amplitude
-    tangents are taken one by one (the lobe's shape computation gets no tangent from kd,
-    ks: they enter linearly at its end), the shape tangents together (one vmapped jvp).
-    """
-    names = [s.name for s in cfg.slots]
-    vals = {n: getattr(model, n) for n in names}
-
-    def values_of(keys):
-        def values(vs):
-            return _model_values(_set(model, keys, vs), d)
-        return values
-
-    T: list = [None] * len(names)
-    f = None
-    for i, n in enumerate(names):
-        v = vals[n]
-        f, T[i] = jax.jvp(values_of([n]), ([v],), ([jnp.ones_like(v)],))
-    if f is None:
-        f = _model_values(model, d)
-    return f, T
-
-
-def _normal_block(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv: Array):
-    """JᵀJ (P, P) and Jᵀr (P,) of one block of samples, J with respect to v where x = x(v)
-    elementwise with slope ``dxdv`` (u-space in the solver, x-space for the covariance).
-
-    J is assembled from the slot tangents and the loss's elementwise slope ρ'(f):
-    J[(n,c), p] = ρ'(f_nc) · ∂f_nc/∂x_p · dx_p/dv_p, zero where a value is not fitted.
-    """
-    loss = LOSSES[cfg.loss]
-    f, T = _slot_tangents(cfg, _model_from_x(cfg, base, x), d)
-    r, w = jax.jvp(lambda f: loss.residual(f, d.y, d.sigma, d.cos_i[:, None], d.weight),
-                   (f,), (jnp.ones_like(f),))
-    ok = d.mask & jnp.isfinite(r)
-    w = jnp.where(ok, w, 0.0)
-    r = jnp.where(ok, r, 0.0)
-    c = cfg.n_channels
-    rows = []  # rows of Jᵀ, each (N, C)
-    for k, s in enumerate(cfg.slots):
-        t = w * T[k]
-        for j in range(s.size):
-            col = t if not s.channelled else jnp.where(jnp.arange(c) == j, t, 0.0)
-            rows.append(col * dxdv[s.start + j])
-    Jt = jnp.stack(rows).reshape(len(rows), -1)  # (P, N·C)
-    Jt = jnp.where(jnp.isfinite(Jt), Jt, 0.0)
-    Jr = Jt.T  # (N·C, P) row layout: measured 640 vs 740 ms per MERL-size fit
-    return Jr.T @ Jr, Jr.T @ r.reshape(-1)
-
-
-def _normal_equations(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv: Array):
-    """JᵀJ and Jᵀr over all samples. Large data: blocks of NORMAL_BLOCK rows summed in a
-    scan (plus one block for the remainder), so the N×P Jacobian is never stored."""
-    n = d.y.shape[0]
-    nb = n // NORMAL_BLOCK
-    if nb < 2:
-        return _normal_block(cfg, base, d, x, dxdv)
-    m = nb * NORMAL_BLOCK
-
-    def add(acc, i):
-        # each block sliced inside the loop (slicing all blocks up front copies the data)
-        db = jax.tree_util.tree_map(
-            lambda a: jax.lax.dynamic_slice_in_dim(a, i * NORMAL_BLOCK, NORMAL_BLOCK), d)
-        h, g = _normal_block(cfg, base, db, x, dxdv)
-        return (acc[0] + h, acc[1] + g), None
-
-    p = cfg.n_free
-    zero = (jnp.zeros((p, p), x.dtype), jnp.zeros((p,), x.dtype))
-    h, g = jax.lax.scan(add, zero, jnp.arange(nb))[0]
-    if m < n:
-        ht, gt = _normal_block(cfg, base, jax.tree_util.tree_map(lambda a: a[m:], d), x, dxdv)
-        h, g = h + ht, g + gt
-    return h, g
-
-
-class _NormalEquations(eqx.Module):
-    """u ↦ (JᵀJ, Jᵀr) of one problem in the solver's unconstrained coordinates."""
-
-    cfg: _Config = eqx.field(static=True)
-    base: AbstractBRDF
-    d: _Data
-
-    def __call__(self, u: Array):
-        x, dxdu = jax.jvp(lambda u: _u_to_x(self.cfg, u), (u,), (jnp.ones_like(u),))
-        return _normal_equations(self.cfg, self.base, self.d, x, dxdu)
-
-
-# --- optimistix solver --------------------------------------------------------------------
-class _NormalState(eqx.Module):
-    jtj: Array  # (P, P) JᵀJ at the last accepted point
-    jtr: Array  # (P,) Jᵀr there
-
-
-class _NormalDampedNewtonDescent(optx.AbstractDescent):
-    """Levenberg–Marquardt step from the P×P normal equations, formed on accepted steps only.
-
-    optimistix's ``DampedNewtonDescent`` materialises the N×P Jacobian from the
-    linearisation for every trust-region trial (accepted or rejected) and solves the
-    (N+P)×P augmented system. Here ``query`` (accepted points only) evaluates JᵀJ and Jᵀr
-    directly (:func:`_normal_equations`: streamed over blocks, J never stored) and every
-    trial step — also after a rejection — is the P×P Cholesky solve
-
-        (JᵀJ + λ I) δ = −Jᵀr,   λ = 1/step_size   (the same λ as optimistix's LM),
-
-    so a rejected step costs one residual evaluation. For P ≪ N this is the
-    normal-equations route (Nocedal & Wright, *Numerical Optimization* §10.3).
-    """
-
-    normal: _NormalEquations
-
-    def init(self, y, f_info_struct):
-        p = y.shape[0]
-        return _NormalState(jnp.zeros((p, p), y.dtype), jnp.zeros((p,), y.dtype))
-
-    def query(self, y, f_info, state):
-        del f_info
-        return _NormalState(*self.normal(y))
-
-    def step(self, step_size, state):
-        tiny = jnp.finfo(step_size.dtype).eps
-        pred = step_size > tiny
-        lm = jnp.where(pred, 1.0 / jnp.where(pred, step_size, 1.0), jnp.finfo(step_size.dtype).max)
-        p = state.jtr.shape[0]
-        scale = jnp.trace(state.jtj) / p
-        A = state.jtj + (lm + NORMAL_RIDGE * scale + tiny * tiny) * jnp.eye(p)
-        chol = jnp.linalg.cholesky(A)
-        delta = jax.scipy.linalg.cho_solve((chol, True), state.jtr)
-        ok = jnp.all(jnp.isfinite(delta))
-        return -jnp.where(ok, delta, 0.0), optx.RESULTS.where(
-            ok, optx.RESULTS.successful, optx.RESULTS.singular
-        )
-
-
-class _TrustRegion(optx.ClassicalTrustRegion):
-    """optimistix's classical trust region (ratio of actual to predicted reduction), with
-    two changes for the normal-equation LM:
-
-    - the predicted reduction of a step δ from the last accepted point is the quadratic
-      model δᵀJᵀr + ½ δᵀJᵀJδ from that point's normal equations (``jtj``, ``jtr``: the LM
-      descent's state), exactly optimistix's ½(‖Jδ + r‖² − ‖r‖²) but without a pass over
-      the data (optimistix evaluates J·δ, a Jacobian-vector product at N samples);
-    - a step whose change of the cost is within rounding (|Δcost| ≤ NULL_STEP_RTOL · cost)
-      is accepted, so that the Cauchy termination test runs on it; its trust radius still
-      shrinks as after a rejection. Measured (Cook–Torrance, 1.46 M samples): at the
-      optimum further steps change the cost by 0 (all 16 digits) while the predicted
-      reduction is ~1e-20, and the plain search rejected 7 steps in a row (each a full
-      residual pass) before giving up.
-    """
-
-    jtj: Array | None = None
-    jtr: Array | None = None
-
-    def predict_reduction(self, y_diff, f_info):
-        if self.jtj is None:
-            return super().predict_reduction(y_diff, f_info)
-        return y_diff @ self.jtr + 0.5 * (y_diff @ (self.jtj @ y_diff))
-
-    def step(self, first_step, y, y_eval, f_info, f_eval_info, state):
-        size, accept, result, new_state = super().step(
-            first_step, y, y_eval, f_info, f_eval_info, state)
-        f_min = f_info.as_min()
-        null = jnp.abs(f_eval_info.as_min() - f_min) <= NULL_STEP_RTOL * jnp.abs(f_min)
-        return size, accept | null, result, new_state
-
-
-def _quiet(**kwargs) -> None:
-    """optimistix's verbose hook: print nothing."""
-
-
-class _NormalLevenbergMarquardt(optx.AbstractGaussNewton):
-    """optimistix's Gauss–Newton framework with the normal-equation LM descent above and a
-    less conservative trust region (grows when the predicted reduction is reasonably met)."""
-
-    rtol: float
-    atol: float
-    descent: _NormalDampedNewtonDescent
-    norm: Any = optx.max_norm
-    search: Any = _TrustRegion(high_cutoff=TRUST_HIGH_CUTOFF)
-    verbose: Any = _quiet
-
-    def step(self, fn, y, args, options, state, tags):
-        # optimistix's Gauss–Newton step, with the trust region given the normal equations
-        # of the last accepted point (the descent state) for its predicted reduction.
-        ds = state.descent_state
-        search = _TrustRegion(high_cutoff=self.search.high_cutoff, jtj=ds.jtj, jtr=ds.jtr)
-        bound = _NormalLevenbergMarquardt(rtol=self.rtol, atol=self.atol, descent=self.descent,
-                                          norm=self.norm, search=search, verbose=self.verbose)
-        return super(_NormalLevenbergMarquardt, bound).step(fn, y, args, options, state, tags)
-
-
-def _make_solver(cfg: _Config, base: AbstractBRDF, d: _Data):
-    if cfg.solver == "lm":
-        descent = _NormalDampedNewtonDescent(_NormalEquations(cfg, base, d))
-        return _NormalLevenbergMarquardt(rtol=cfg.rtol, atol=cfg.atol, descent=descent)
-    if cfg.solver == "gauss-newton":
-        return optx.GaussNewton(rtol=cfg.rtol, atol=cfg.atol)
-    return optx.Dogleg(rtol=cfg.rtol, atol=cfg.atol)
-
-
-def _solve(cfg: _Config, base: AbstractBRDF, d: _Data, u0: Array, with_jtj: bool = False):
-    """One least-squares solve from ``u0``: (u, result code, steps), and with ``with_jtj``
-    (LM only) JᵀJ of the residuals w.r.t. u at the returned point (the solver's last
-    accepted point, whose normal matrix the LM descent keeps).
-
-    The residual handed to optimistix is rematerialised (``jax.checkpoint``): the
-    linearisation optimistix takes at every trial point then stores only u, not every
-    intermediate of the model (its products J·δ, used by the trust region's predicted
-    reduction, recompute the model), which keeps the loop state small at large N. The LM
-    descent gets JᵀJ from :func:`_normal_equations` instead of from that linearisation.
-    """
-    loss = LOSSES[cfg.loss]
-
-    def residual(u):
-        return _residual(loss, _model_from_u(cfg, base, u), d).reshape(-1)
-
-    residual = jax.checkpoint(residual)  # the linearisation stores u, not intermediates
-
-    if cfg.n_free == 0:
-        return u0, jnp.array(0, dtype=jnp.int32), jnp.array(0)
-    assert not with_jtj or cfg.solver == "lm"
-
-    def fn(u, args):
-        return residual(u)
-
-    sol = optx.least_squares(fn, _make_solver(cfg, base, d), u0, max_steps=cfg.max_steps,
-                             throw=False)
-    out = sol.value, jnp.asarray(sol.result._value, dtype=jnp.int32), sol.stats["num_steps"]
-    if with_jtj:
-        return (*out, sol.state.descent_state.jtj)
-    return out
-
-
-# --- starting points -----------------------------------------------------------------------
-def _grid_columns(cfg: _Config, base: AbstractBRDF, g: Geometry, grid_u: Array, shape):
-    """Model values at every grid point of the shape parameters, split by amplitude.
-
-    Every amplitude (kd, ks) enters the model linearly, so at grid point k
-    f = f0[k] + Σ_j a_j · B[k, j] exactly, with f0 the model at zero amplitudes and B[k, j]
-    the change from amplitude j = 1. Depends on the geometry only (not on the measured
-    values), so a batch sharing one geometry computes it once. Returns f0 (G, N, C) and
-    B (G, A, N, C).
-    """
-    amp = [s for s in cfg.slots if s.amplitude]
-    shp = [s for s in cfg.slots if not s.amplitude]
-    zeros = [_slot_value(s, jnp.zeros(s.size)) for s in amp]
-
-    def values(m):
-        f = m.evaluate(g)
-        return jnp.broadcast_to(f[:, None] if f.ndim == 1 else f, shape)
-
-    def one(us):
-        shape_vals = [
-            _slot_value(s, s.param.to_physical(jnp.full((s.size,), us[i])))
-            for i, s in enumerate(shp)
-        ]
-        m0 = _set(_set(base, [s.name for s in shp], shape_vals), [s.name for s in amp], zeros)
-        f0 = values(m0)
-        cols = []
-        for j, s in enumerate(amp):
-            unit = list(zeros)
-            unit[j] = _slot_value(s, jnp.ones(s.size))
-            cols.append(values(_set(m0, [t.name for t in amp], unit)) - f0)
-        B = jnp.stack(cols) if cols else jnp.zeros((0,) + shape, f0.dtype)
-        return f0, B
-
-    return jax.vmap(one)(grid_u)
-
-
-def _grid_starts(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u: Array, columns=None):
-    """For every grid point of the shape parameters: best amplitudes → (u (G, P), cost (G,)).
-
-    ``columns``: :func:`_grid_columns` of ``d``'s geometry, when already computed.
-    """
-    loss = LOSSES[cfg.loss]
-    amp = [s for s in cfg.slots if s.amplitude]
-    n_amp = len(amp)
-    if columns is None:
-        columns = _grid_columns(cfg, base, d.g, grid_u, d.y.shape)
-    f0_all, B_all = columns
-    # Local weight of each value: |∂r/∂f_model| at f_model = f_meas (1/σ for chi2, 1/f for
-    # relative/log, cos θi for ngan, …), so the linear problem approximates the loss.
-    ones = jnp.ones_like(d.y)
-
-    def res_of_f(f):
-        r = loss.residual(f, d.y, d.sigma, d.cos_i[:, None], d.weight)
-        return jnp.where(d.mask, r, 0.0)
-
-    _, wl = jax.jvp(
-        lambda f: loss.residual(f, d.y, d.sigma, d.cos_i[:, None], d.weight), (d.y,), (ones,)
-    )
-    wl = jnp.where(d.mask & jnp.isfinite(wl), jnp.abs(wl), 0.0)
-    c = cfg.n_channels
-    lo = jnp.array([[_amp_lo(s.param)] for s in amp]).reshape(n_amp)
-    hi = jnp.array([[_amp_hi(s.param)] for s in amp]).reshape(n_amp)
-    # All subsets of amplitudes allowed to move off their lower bound (active sets).
-    subsets = jnp.array(list(itertools.product([False, True], repeat=n_amp)), dtype=bool)
-
-    def one(us, f0, B0):
-        if n_amp:
-            B = B0 * wl[None]  # (A, N, C)
-            t = wl * (d.y - f0)
-            M = jnp.einsum("anc,bnc->cab", B, B)  # (C, A, A)
-            v = jnp.einsum("anc,nc->ca", B, t)  # (C, A)
-            ridge = RIDGE * jnp.trace(M, axis1=1, axis2=2)[:, None, None] + 1e-300
-            eye = jnp.eye(n_amp)
-
-            def solve_subset(sub):
-                outer = sub[:, None] & sub[None, :]
-                Ms = jnp.where(outer, M, 0.0) + eye * (ridge + jnp.where(sub, 0.0, 1.0))
-                vs = jnp.where(sub, v, 0.0)
-                a = jnp.linalg.solve(Ms, vs[..., None])[..., 0]
-                a = jnp.where(jnp.isfinite(a), a, lo)
-                a = jnp.clip(jnp.where(sub, a, lo), lo, hi)
-                obj = jnp.einsum("ca,cab,cb->c", a, M, a) - 2.0 * jnp.einsum("ca,ca->c", v, a)
-                return a, obj
-
-            a_all, obj_all = jax.vmap(solve_subset)(subsets)  # (S, C, A), (S, C)
-            best = jnp.argmin(jnp.where(jnp.isfinite(obj_all), obj_all, jnp.inf), axis=0)
-            a = a_all[best, jnp.arange(c)]  # (C, A)
-        parts = []
-        k = 0
-        for s in cfg.slots:
-            if s.amplitude:
-                j = amp.index(s)
-                x = a[:, j] if s.channelled else a[:1, j]
-                parts.append(s.param.to_unconstrained(x))
-            else:
-                parts.append(jnp.full((s.size,), us[k]))
-                k += 1
-        u = jnp.concatenate(parts) if parts else jnp.zeros(0)
-        # The model at the start, exactly (linear in the amplitudes as they enter u).
-        f = f0
-        for j, s in enumerate(amp):
-            x = s.param.to_physical(u[s.start : s.start + s.size])
-            f = f + (x if s.channelled else x[0]) * B0[j]
-        r = res_of_f(f)
-        return u, 0.5 * jnp.sum(r * r)
-
-    return jax.vmap(one)(grid_u, f0_all, B_all)
-
-
-def _amp_lo(p: Param) -> float:
-    if p.bounded_above:
-        return p.lower + AMP_MARGIN * (p.upper - p.lower)
-    return p.lower + AMP_FLOOR
-
-
-def _amp_hi(p: Param) -> float:
-    if p.bounded_above:
-        return p.upper - AMP_MARGIN * (p.upper - p.lower)
-    return math.inf
-
-
-def _grid_values(p: Param, k: int) -> np.ndarray:
-    """``k`` physical values spanning a shape parameter's range for the start grid."""
-    if p.bounded_above:
-        return p.spread(k)
-    base = max(p.default - p.lower, 1e-3)
-    return p.lower + base * np.logspace(*UNBOUNDED_DECADES, k)
-
-
-def _subsample_rows(mask: np.ndarray, n_sub: int) -> np.ndarray:
-    """Rows of ``n_sub`` fitted samples, evenly strided over the valid ones (host side: the
-    same rows as :func:`_subsample`, without a nonzero pass over the data in the program —
-    measured 38 ms at 1.46 M samples)."""
-    rows = np.flatnonzero(mask.any(axis=1))
-    if rows.size == 0:
-        rows = np.zeros(1, dtype=np.int64)
-    pos = np.floor(np.arange(n_sub) * ((rows.size - 1) / max(n_sub - 1, 1))).astype(np.int64)
-    return rows[pos].astype(np.int32)
-
-
-def _subsample(d: _Data, n_sub: int) -> _Data:
-    """``n_sub`` fitted samples, evenly strided over the valid ones (static size)."""
-    n = d.y.shape[0]
-    row_ok = jnp.any(d.mask, axis=1)
-    n_ok = jnp.maximum(jnp.sum(row_ok), 1)
-    rows = jnp.nonzero(row_ok, size=n, fill_value=0)[0]
-    pos = jnp.floor(jnp.arange(n_sub) * ((n_ok - 1) / max(n_sub - 1, 1))).astype(jnp.int32)
-    idx = rows[pos]
-    return jax.tree_util.tree_map(lambda a: a[idx], d)
 
 
 # --- the compiled program ------------------------------------------------------------------
@@ -667,7 +193,6 @@ def _program_body(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u, extra_u, c
 _program = eqx.filter_jit(_program_body)
 
 # --- the single-fit program, serialised (jax.export) next to the compilation cache ---------
-EXPORT_SUBDIR = "brdffit-programs"  # under jax's compilation cache dir
 # A one-off fit (the CLI, one file) of at most this many samples finds its starts on all
 # samples: one solver stage to trace and compile instead of two. Measured, N = 10⁴, empty
 # cache: export 1.07 → 0.85 s, compile 1.92 → 1.41 s; the fit itself ~15 ms slower.
@@ -677,72 +202,6 @@ ONE_OFF_SINGLE_STAGE_N = 16384
 # measured faster in steady state (N = 10⁵: 26 + 2 ms instead of 34–38 ms; equal at MERL size).
 DEFER_GEOMETRY_N = 32768
 FAST_COMPILE_N = 32768  # up to this many samples, the cached program compiles fast
-_EXPORTED: dict[str, Any] = {}  # key -> jitted call of the deserialised program (per process)
-_SOURCES_DIGEST: list[str] = []  # hash of brdffit's sources, computed once per process
-
-
-def _export_dir() -> str | None:
-    """Where serialised fit programs live: a subfolder of jax's persistent cache (when on)."""
-    import os
-
-    root = jax.config.jax_compilation_cache_dir
-    if not root:
-        return None
-    return os.path.join(root, EXPORT_SUBDIR)
-
-
-def _sources_digest() -> str:
-    """sha256 of every brdffit source file: any change of the code gives new keys."""
-    if not _SOURCES_DIGEST:
-        import hashlib
-        import pathlib
-
-        h = hashlib.sha256()
-        for f in sorted(pathlib.Path(__file__).parent.rglob("*.py")):
-            h.update(f.as_posix().encode())
-            h.update(f.read_bytes())
-        _SOURCES_DIGEST.append(h.hexdigest())
-    return _SOURCES_DIGEST[0]
-
-
-def _export_key(cfg: _Config, static, treedef, leaves) -> str:
-    """Hash of everything the traced program depends on: config, static model fields, the
-    pytree structure, leaf shapes/dtypes, brdffit's sources and the jax version/backend."""
-    import hashlib
-
-    h = hashlib.sha256()
-    for part in (repr(cfg), repr(static), repr(treedef), jax.__version__,
-                 jax.default_backend(), str(jax.config.jax_enable_x64), _sources_digest()):
-        h.update(part.encode())
-        h.update(b"\0")
-    for a in leaves:
-        h.update(f"{a.shape}{a.dtype};".encode())
-    return h.hexdigest()[:32]
-
-
-def _load_or_export(path: str, flat, leaves):
-    """The exported program at ``path``, else export it (trace once) and store it there."""
-    import os
-
-    if os.path.exists(path):
-        try:
-            with open(path, "rb") as fh:
-                return jax.export.deserialize(bytearray(fh.read()))
-        except Exception:  # noqa: BLE001 — unreadable or stale: export it again
-            pass
-    exp = jax.export.export(jax.jit(flat))(*leaves)
-    tmp = f"{path}.{os.getpid()}.tmp"
-    try:
-        os.makedirs(os.path.dirname(path), exist_ok=True)
-        with open(tmp, "wb") as fh:
-            fh.write(exp.serialize())
-        os.replace(tmp, path)  # atomic: concurrent processes never read half a file
-    except Exception:  # noqa: BLE001 — a read-only cache (or no flatbuffers): run it unsaved
-        with contextlib.suppress(OSError):
-            os.remove(tmp)
-    return exp
-
-
 def _run_program(prob: "_Problem") -> dict:
     """:func:`_program`, or its serialised copy from the cache dir (skips tracing it).
 

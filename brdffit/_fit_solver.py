@@ -1,0 +1,270 @@
+"""The least-squares solver of a fit: Levenberg–Marquardt composed from optimistix parts.
+
+The damped normal equations (JᵀJ + λI)δ = −Jᵀr are formed from one forward-mode tangent per
+parameter slot and streamed over blocks of samples (the N×P Jacobian is never stored); the
+trust region predicts reductions from the same P×P model. See ``_fit``'s module docstring.
+"""
+
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import optimistix as optx
+from jaxtyping import Array
+
+from ._fit_problem import (
+    _Config,
+    _Data,
+    _model_from_u,
+    _model_from_x,
+    _model_values,
+    _residual,
+    _set,
+    _u_to_x,
+)
+from ._losses import LOSSES
+from ._models import AbstractBRDF
+
+TRUST_HIGH_CUTOFF = 0.5  # grow the LM trust region when ratio > this (optimistix: 0.99)
+NULL_STEP_RTOL = 1e-13  # a step changing the cost by less (relative) is a null step
+NORMAL_BLOCK = 65536  # rows per block of the streamed JᵀJ (MERL: 67 ms; 4k–32k rows: 80–110)
+NORMAL_RIDGE = 1e-13  # relative ridge keeping JᵀJ + λI positive definite (rank-deficient J)
+
+
+# --- the Jacobian, reduced to the normal equations -----------------------------------------
+def _slot_tangents(cfg: _Config, model: AbstractBRDF, d: _Data):
+    """Model values f (N, C) and their derivatives along every slot, T (K, N, C).
+
+    One tangent per *slot*, not per free parameter: a per-channel parameter's tangent is
+    all-ones over its channels, and since channel c of every registered model depends only
+    on the channel-c amplitudes (f_c = f_c(kd_c, ks_c, shape)), T[k][:, c] is exactly
+    ∂f_c/∂a_c. A 3-channel Cook–Torrance fit thus needs 4 tangents, not 8. The amplitude
+    tangents are taken one by one (the lobe's shape computation gets no tangent from kd,
+    ks: they enter linearly at its end), the shape tangents together (one vmapped jvp).
+    """
+    names = [s.name for s in cfg.slots]
+    vals = {n: getattr(model, n) for n in names}
+
+    def values_of(keys):
+        def values(vs):
+            return _model_values(_set(model, keys, vs), d)
+        return values
+
+    T: list = [None] * len(names)
+    f = None
+    for i, n in enumerate(names):
+        v = vals[n]
+        f, T[i] = jax.jvp(values_of([n]), ([v],), ([jnp.ones_like(v)],))
+    if f is None:
+        f = _model_values(model, d)
+    return f, T
+
+
+def _normal_block(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv: Array):
+    """JᵀJ (P, P) and Jᵀr (P,) of one block of samples, J with respect to v where x = x(v)
+    elementwise with slope ``dxdv`` (u-space in the solver, x-space for the covariance).
+
+    J is assembled from the slot tangents and the loss's elementwise slope ρ'(f):
+    J[(n,c), p] = ρ'(f_nc) · ∂f_nc/∂x_p · dx_p/dv_p, zero where a value is not fitted.
+    """
+    loss = LOSSES[cfg.loss]
+    f, T = _slot_tangents(cfg, _model_from_x(cfg, base, x), d)
+    r, w = jax.jvp(lambda f: loss.residual(f, d.y, d.sigma, d.cos_i[:, None], d.weight),
+                   (f,), (jnp.ones_like(f),))
+    ok = d.mask & jnp.isfinite(r)
+    w = jnp.where(ok, w, 0.0)
+    r = jnp.where(ok, r, 0.0)
+    c = cfg.n_channels
+    rows = []  # rows of Jᵀ, each (N, C)
+    for k, s in enumerate(cfg.slots):
+        t = w * T[k]
+        for j in range(s.size):
+            col = t if not s.channelled else jnp.where(jnp.arange(c) == j, t, 0.0)
+            rows.append(col * dxdv[s.start + j])
+    Jt = jnp.stack(rows).reshape(len(rows), -1)  # (P, N·C)
+    Jt = jnp.where(jnp.isfinite(Jt), Jt, 0.0)
+    Jr = Jt.T  # (N·C, P) row layout: measured 640 vs 740 ms per MERL-size fit
+    return Jr.T @ Jr, Jr.T @ r.reshape(-1)
+
+
+def _normal_equations(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv: Array):
+    """JᵀJ and Jᵀr over all samples. Large data: blocks of NORMAL_BLOCK rows summed in a
+    scan (plus one block for the remainder), so the N×P Jacobian is never stored."""
+    n = d.y.shape[0]
+    nb = n // NORMAL_BLOCK
+    if nb < 2:
+        return _normal_block(cfg, base, d, x, dxdv)
+    m = nb * NORMAL_BLOCK
+
+    def add(acc, i):
+        # each block sliced inside the loop (slicing all blocks up front copies the data)
+        db = jax.tree_util.tree_map(
+            lambda a: jax.lax.dynamic_slice_in_dim(a, i * NORMAL_BLOCK, NORMAL_BLOCK), d)
+        h, g = _normal_block(cfg, base, db, x, dxdv)
+        return (acc[0] + h, acc[1] + g), None
+
+    p = cfg.n_free
+    zero = (jnp.zeros((p, p), x.dtype), jnp.zeros((p,), x.dtype))
+    h, g = jax.lax.scan(add, zero, jnp.arange(nb))[0]
+    if m < n:
+        ht, gt = _normal_block(cfg, base, jax.tree_util.tree_map(lambda a: a[m:], d), x, dxdv)
+        h, g = h + ht, g + gt
+    return h, g
+
+
+class _NormalEquations(eqx.Module):
+    """u ↦ (JᵀJ, Jᵀr) of one problem in the solver's unconstrained coordinates."""
+
+    cfg: _Config = eqx.field(static=True)
+    base: AbstractBRDF
+    d: _Data
+
+    def __call__(self, u: Array):
+        x, dxdu = jax.jvp(lambda u: _u_to_x(self.cfg, u), (u,), (jnp.ones_like(u),))
+        return _normal_equations(self.cfg, self.base, self.d, x, dxdu)
+
+
+# --- optimistix solver --------------------------------------------------------------------
+class _NormalState(eqx.Module):
+    jtj: Array  # (P, P) JᵀJ at the last accepted point
+    jtr: Array  # (P,) Jᵀr there
+
+
+class _NormalDampedNewtonDescent(optx.AbstractDescent):
+    """Levenberg–Marquardt step from the P×P normal equations, formed on accepted steps only.
+
+    optimistix's ``DampedNewtonDescent`` materialises the N×P Jacobian from the
+    linearisation for every trust-region trial (accepted or rejected) and solves the
+    (N+P)×P augmented system. Here ``query`` (accepted points only) evaluates JᵀJ and Jᵀr
+    directly (:func:`_normal_equations`: streamed over blocks, J never stored) and every
+    trial step — also after a rejection — is the P×P Cholesky solve
+
+        (JᵀJ + λ I) δ = −Jᵀr,   λ = 1/step_size   (the same λ as optimistix's LM),
+
+    so a rejected step costs one residual evaluation. For P ≪ N this is the
+    normal-equations route (Nocedal & Wright, *Numerical Optimization* §10.3).
+    """
+
+    normal: _NormalEquations
+
+    def init(self, y, f_info_struct):
+        p = y.shape[0]
+        return _NormalState(jnp.zeros((p, p), y.dtype), jnp.zeros((p,), y.dtype))
+
+    def query(self, y, f_info, state):
+        del f_info
+        return _NormalState(*self.normal(y))
+
+    def step(self, step_size, state):
+        tiny = jnp.finfo(step_size.dtype).eps
+        pred = step_size > tiny
+        lm = jnp.where(pred, 1.0 / jnp.where(pred, step_size, 1.0), jnp.finfo(step_size.dtype).max)
+        p = state.jtr.shape[0]
+        scale = jnp.trace(state.jtj) / p
+        A = state.jtj + (lm + NORMAL_RIDGE * scale + tiny * tiny) * jnp.eye(p)
+        chol = jnp.linalg.cholesky(A)
+        delta = jax.scipy.linalg.cho_solve((chol, True), state.jtr)
+        ok = jnp.all(jnp.isfinite(delta))
+        return -jnp.where(ok, delta, 0.0), optx.RESULTS.where(
+            ok, optx.RESULTS.successful, optx.RESULTS.singular
+        )
+
+
+class _TrustRegion(optx.ClassicalTrustRegion):
+    """optimistix's classical trust region (ratio of actual to predicted reduction), with
+    two changes for the normal-equation LM:
+
+    - the predicted reduction of a step δ from the last accepted point is the quadratic
+      model δᵀJᵀr + ½ δᵀJᵀJδ from that point's normal equations (``jtj``, ``jtr``: the LM
+      descent's state), exactly optimistix's ½(‖Jδ + r‖² − ‖r‖²) but without a pass over
+      the data (optimistix evaluates J·δ, a Jacobian-vector product at N samples);
+    - a step whose change of the cost is within rounding (|Δcost| ≤ NULL_STEP_RTOL · cost)
+      is accepted, so that the Cauchy termination test runs on it; its trust radius still
+      shrinks as after a rejection. Measured (Cook–Torrance, 1.46 M samples): at the
+      optimum further steps change the cost by 0 (all 16 digits) while the predicted
+      reduction is ~1e-20, and the plain search rejected 7 steps in a row (each a full
+      residual pass) before giving up.
+    """
+
+    jtj: Array | None = None
+    jtr: Array | None = None
+
+    def predict_reduction(self, y_diff, f_info):
+        if self.jtj is None:
+            return super().predict_reduction(y_diff, f_info)
+        return y_diff @ self.jtr + 0.5 * (y_diff @ (self.jtj @ y_diff))
+
+    def step(self, first_step, y, y_eval, f_info, f_eval_info, state):
+        size, accept, result, new_state = super().step(
+            first_step, y, y_eval, f_info, f_eval_info, state)
+        f_min = f_info.as_min()
+        null = jnp.abs(f_eval_info.as_min() - f_min) <= NULL_STEP_RTOL * jnp.abs(f_min)
+        return size, accept | null, result, new_state
+
+
+def _quiet(**kwargs) -> None:
+    """optimistix's verbose hook: print nothing."""
+
+
+class _NormalLevenbergMarquardt(optx.AbstractGaussNewton):
+    """optimistix's Gauss–Newton framework with the normal-equation LM descent above and a
+    less conservative trust region (grows when the predicted reduction is reasonably met)."""
+
+    rtol: float
+    atol: float
+    descent: _NormalDampedNewtonDescent
+    norm: Any = optx.max_norm
+    search: Any = _TrustRegion(high_cutoff=TRUST_HIGH_CUTOFF)
+    verbose: Any = _quiet
+
+    def step(self, fn, y, args, options, state, tags):
+        # optimistix's Gauss–Newton step, with the trust region given the normal equations
+        # of the last accepted point (the descent state) for its predicted reduction.
+        ds = state.descent_state
+        search = _TrustRegion(high_cutoff=self.search.high_cutoff, jtj=ds.jtj, jtr=ds.jtr)
+        bound = _NormalLevenbergMarquardt(rtol=self.rtol, atol=self.atol, descent=self.descent,
+                                          norm=self.norm, search=search, verbose=self.verbose)
+        return super(_NormalLevenbergMarquardt, bound).step(fn, y, args, options, state, tags)
+
+
+def _make_solver(cfg: _Config, base: AbstractBRDF, d: _Data):
+    if cfg.solver == "lm":
+        descent = _NormalDampedNewtonDescent(_NormalEquations(cfg, base, d))
+        return _NormalLevenbergMarquardt(rtol=cfg.rtol, atol=cfg.atol, descent=descent)
+    if cfg.solver == "gauss-newton":
+        return optx.GaussNewton(rtol=cfg.rtol, atol=cfg.atol)
+    return optx.Dogleg(rtol=cfg.rtol, atol=cfg.atol)
+
+
+def _solve(cfg: _Config, base: AbstractBRDF, d: _Data, u0: Array, with_jtj: bool = False):
+    """One least-squares solve from ``u0``: (u, result code, steps), and with ``with_jtj``
+    (LM only) JᵀJ of the residuals w.r.t. u at the returned point (the solver's last
+    accepted point, whose normal matrix the LM descent keeps).
+
+    The residual handed to optimistix is rematerialised (``jax.checkpoint``): the
+    linearisation optimistix takes at every trial point then stores only u, not every
+    intermediate of the model (its products J·δ, used by the trust region's predicted
+    reduction, recompute the model), which keeps the loop state small at large N. The LM
+    descent gets JᵀJ from :func:`_normal_equations` instead of from that linearisation.
+    """
+    loss = LOSSES[cfg.loss]
+
+    def residual(u):
+        return _residual(loss, _model_from_u(cfg, base, u), d).reshape(-1)
+
+    residual = jax.checkpoint(residual)  # the linearisation stores u, not intermediates
+
+    if cfg.n_free == 0:
+        return u0, jnp.array(0, dtype=jnp.int32), jnp.array(0)
+    assert not with_jtj or cfg.solver == "lm"
+
+    def fn(u, args):
+        return residual(u)
+
+    sol = optx.least_squares(fn, _make_solver(cfg, base, d), u0, max_steps=cfg.max_steps,
+                             throw=False)
+    out = sol.value, jnp.asarray(sol.result._value, dtype=jnp.int32), sol.stats["num_steps"]
+    if with_jtj:
+        return (*out, sol.state.descent_state.jtj)
+    return out

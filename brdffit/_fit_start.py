@@ -1,0 +1,177 @@
+"""Starting points of a fit without a guess: a grid over the shape parameters, each point's
+best amplitudes from a small linear least-squares problem (they enter the model linearly),
+on a strided subsample of the data. See ``_fit``'s module docstring, item 3.
+"""
+
+import itertools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array
+
+from ._constraints import Param
+from ._fit_problem import _Config, _Data, _set, _slot_value
+from ._geometry import Geometry
+from ._losses import LOSSES
+from ._models import AbstractBRDF
+
+# Grid of unbounded shape parameters (e.g. the Phong exponent): decades around the default.
+UNBOUNDED_DECADES = (-2.0, 3.0)
+# Start amplitudes are kept this far inside their range (the exp/sigmoid maps are flat at
+# a bound, where a solver could not move them again).
+AMP_MARGIN = 1e-3  # fraction of the range, bounded amplitudes
+AMP_FLOOR = 1e-4  # above the lower bound, unbounded amplitudes
+RIDGE = 1e-12  # relative ridge on the start's linear normal equations (empty lobes)
+
+
+# --- starting points -----------------------------------------------------------------------
+def _grid_columns(cfg: _Config, base: AbstractBRDF, g: Geometry, grid_u: Array, shape):
+    """Model values at every grid point of the shape parameters, split by amplitude.
+
+    Every amplitude (kd, ks) enters the model linearly, so at grid point k
+    f = f0[k] + Σ_j a_j · B[k, j] exactly, with f0 the model at zero amplitudes and B[k, j]
+    the change from amplitude j = 1. Depends on the geometry only (not on the measured
+    values), so a batch sharing one geometry computes it once. Returns f0 (G, N, C) and
+    B (G, A, N, C).
+    """
+    amp = [s for s in cfg.slots if s.amplitude]
+    shp = [s for s in cfg.slots if not s.amplitude]
+    zeros = [_slot_value(s, jnp.zeros(s.size)) for s in amp]
+
+    def values(m):
+        f = m.evaluate(g)
+        return jnp.broadcast_to(f[:, None] if f.ndim == 1 else f, shape)
+
+    def one(us):
+        shape_vals = [
+            _slot_value(s, s.param.to_physical(jnp.full((s.size,), us[i])))
+            for i, s in enumerate(shp)
+        ]
+        m0 = _set(_set(base, [s.name for s in shp], shape_vals), [s.name for s in amp], zeros)
+        f0 = values(m0)
+        cols = []
+        for j, s in enumerate(amp):
+            unit = list(zeros)
+            unit[j] = _slot_value(s, jnp.ones(s.size))
+            cols.append(values(_set(m0, [t.name for t in amp], unit)) - f0)
+        B = jnp.stack(cols) if cols else jnp.zeros((0,) + shape, f0.dtype)
+        return f0, B
+
+    return jax.vmap(one)(grid_u)
+
+
+def _grid_starts(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u: Array, columns=None):
+    """For every grid point of the shape parameters: best amplitudes → (u (G, P), cost (G,)).
+
+    ``columns``: :func:`_grid_columns` of ``d``'s geometry, when already computed.
+    """
+    loss = LOSSES[cfg.loss]
+    amp = [s for s in cfg.slots if s.amplitude]
+    n_amp = len(amp)
+    if columns is None:
+        columns = _grid_columns(cfg, base, d.g, grid_u, d.y.shape)
+    f0_all, B_all = columns
+    # Local weight of each value: |∂r/∂f_model| at f_model = f_meas (1/σ for chi2, 1/f for
+    # relative/log, cos θi for ngan, …), so the linear problem approximates the loss.
+    ones = jnp.ones_like(d.y)
+
+    def res_of_f(f):
+        r = loss.residual(f, d.y, d.sigma, d.cos_i[:, None], d.weight)
+        return jnp.where(d.mask, r, 0.0)
+
+    _, wl = jax.jvp(
+        lambda f: loss.residual(f, d.y, d.sigma, d.cos_i[:, None], d.weight), (d.y,), (ones,)
+    )
+    wl = jnp.where(d.mask & jnp.isfinite(wl), jnp.abs(wl), 0.0)
+    c = cfg.n_channels
+    lo = jnp.array([[_amp_lo(s.param)] for s in amp]).reshape(n_amp)
+    hi = jnp.array([[_amp_hi(s.param)] for s in amp]).reshape(n_amp)
+    # All subsets of amplitudes allowed to move off their lower bound (active sets).
+    subsets = jnp.array(list(itertools.product([False, True], repeat=n_amp)), dtype=bool)
+
+    def one(us, f0, B0):
+        if n_amp:
+            B = B0 * wl[None]  # (A, N, C)
+            t = wl * (d.y - f0)
+            M = jnp.einsum("anc,bnc->cab", B, B)  # (C, A, A)
+            v = jnp.einsum("anc,nc->ca", B, t)  # (C, A)
+            ridge = RIDGE * jnp.trace(M, axis1=1, axis2=2)[:, None, None] + 1e-300
+            eye = jnp.eye(n_amp)
+
+            def solve_subset(sub):
+                outer = sub[:, None] & sub[None, :]
+                Ms = jnp.where(outer, M, 0.0) + eye * (ridge + jnp.where(sub, 0.0, 1.0))
+                vs = jnp.where(sub, v, 0.0)
+                a = jnp.linalg.solve(Ms, vs[..., None])[..., 0]
+                a = jnp.where(jnp.isfinite(a), a, lo)
+                a = jnp.clip(jnp.where(sub, a, lo), lo, hi)
+                obj = jnp.einsum("ca,cab,cb->c", a, M, a) - 2.0 * jnp.einsum("ca,ca->c", v, a)
+                return a, obj
+
+            a_all, obj_all = jax.vmap(solve_subset)(subsets)  # (S, C, A), (S, C)
+            best = jnp.argmin(jnp.where(jnp.isfinite(obj_all), obj_all, jnp.inf), axis=0)
+            a = a_all[best, jnp.arange(c)]  # (C, A)
+        parts = []
+        k = 0
+        for s in cfg.slots:
+            if s.amplitude:
+                j = amp.index(s)
+                x = a[:, j] if s.channelled else a[:1, j]
+                parts.append(s.param.to_unconstrained(x))
+            else:
+                parts.append(jnp.full((s.size,), us[k]))
+                k += 1
+        u = jnp.concatenate(parts) if parts else jnp.zeros(0)
+        # The model at the start, exactly (linear in the amplitudes as they enter u).
+        f = f0
+        for j, s in enumerate(amp):
+            x = s.param.to_physical(u[s.start : s.start + s.size])
+            f = f + (x if s.channelled else x[0]) * B0[j]
+        r = res_of_f(f)
+        return u, 0.5 * jnp.sum(r * r)
+
+    return jax.vmap(one)(grid_u, f0_all, B_all)
+
+
+def _amp_lo(p: Param) -> float:
+    if p.bounded_above:
+        return p.lower + AMP_MARGIN * (p.upper - p.lower)
+    return p.lower + AMP_FLOOR
+
+
+def _amp_hi(p: Param) -> float:
+    if p.bounded_above:
+        return p.upper - AMP_MARGIN * (p.upper - p.lower)
+    return math.inf
+
+
+def _grid_values(p: Param, k: int) -> np.ndarray:
+    """``k`` physical values spanning a shape parameter's range for the start grid."""
+    if p.bounded_above:
+        return p.spread(k)
+    base = max(p.default - p.lower, 1e-3)
+    return p.lower + base * np.logspace(*UNBOUNDED_DECADES, k)
+
+
+def _subsample_rows(mask: np.ndarray, n_sub: int) -> np.ndarray:
+    """Rows of ``n_sub`` fitted samples, evenly strided over the valid ones (host side: the
+    same rows as :func:`_subsample`, without a nonzero pass over the data in the program —
+    measured 38 ms at 1.46 M samples)."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    if rows.size == 0:
+        rows = np.zeros(1, dtype=np.int64)
+    pos = np.floor(np.arange(n_sub) * ((rows.size - 1) / max(n_sub - 1, 1))).astype(np.int64)
+    return rows[pos].astype(np.int32)
+
+
+def _subsample(d: _Data, n_sub: int) -> _Data:
+    """``n_sub`` fitted samples, evenly strided over the valid ones (static size)."""
+    n = d.y.shape[0]
+    row_ok = jnp.any(d.mask, axis=1)
+    n_ok = jnp.maximum(jnp.sum(row_ok), 1)
+    rows = jnp.nonzero(row_ok, size=n, fill_value=0)[0]
+    pos = jnp.floor(jnp.arange(n_sub) * ((n_ok - 1) / max(n_sub - 1, 1))).astype(jnp.int32)
+    idx = rows[pos]
+    return jax.tree_util.tree_map(lambda a: a[idx], d)
