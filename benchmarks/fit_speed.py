@@ -220,6 +220,15 @@ def run_brdffit(meas):
                   "steps_start": int(r.n_steps_start), "ok": bool(r.converged)}
 
 
+def fit_problem(meas):
+    """brdffit's prepared problem for ``meas``, as ``run_brdffit``'s fit builds it."""
+    import brdffit._fit as F  # noqa: N812
+
+    return F._prepare(meas, "cook-torrance", loss="relative", fixed=None, init=None,
+                      starts=None, max_theta=None, weights=None, solver="lm", rtol=F.RTOL,
+                      atol=F.ATOL, max_steps=F.MAX_STEPS, subsample=F.SUBSAMPLE)
+
+
 def jacobian_eval_time(meas, repeats: int) -> float:
     """Seconds of one jitted residual + exact Jacobian at the fit's data size: the
     residual r and the fit's own Jacobian products JᵀJ, Jᵀr (forward mode, the same
@@ -228,9 +237,7 @@ def jacobian_eval_time(meas, repeats: int) -> float:
 
     import brdffit._fit as F  # noqa: N812
 
-    prob = F._prepare(meas, "cook-torrance", loss="relative", fixed=None, init=None,
-                      starts=None, max_theta=None, weights=None, solver="lm", rtol=F.RTOL,
-                      atol=F.ATOL, max_steps=F.MAX_STEPS, subsample=F.SUBSAMPLE)
+    prob = fit_problem(meas)
     cfg, base, d = prob.cfg, prob.base, prob.data
     loss = F.LOSSES[cfg.loss]
 
@@ -256,9 +263,7 @@ def start_stage_floor(meas, t_eval: float, repeats: int) -> float:
 
     import brdffit._fit as F  # noqa: N812
 
-    prob = F._prepare(meas, "cook-torrance", loss="relative", fixed=None, init=None,
-                      starts=None, max_theta=None, weights=None, solver="lm", rtol=F.RTOL,
-                      atol=F.ATOL, max_steps=F.MAX_STEPS, subsample=F.SUBSAMPLE)
+    prob = fit_problem(meas)
     out = jax.tree_util.tree_map(int, {k: v for k, v in F._run_program(prob).items()
                                        if k in ("steps", "steps_starts_all")})
     if prob.cfg.n_sub >= prob.cfg.n_total:  # one stage: the full-data solve is a start

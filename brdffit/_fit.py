@@ -76,7 +76,7 @@ from ._fit_problem import (
 )
 from ._fit_solver import _normal_equations, _solve
 from ._fit_solver import _NormalEquations as _NormalEquations  # re-exported (benchmarks)
-from ._fit_start import _grid_columns, _grid_starts, _grid_values, _subsample, _subsample_rows
+from ._fit_start import _grid_columns, _grid_starts, _grid_values, _subsample_rows
 from ._geometry import Geometry, geometry, reflect, spherical_to_direction
 from ._losses import LOSSES, Loss, get_loss
 from ._measurement import Measurement
@@ -123,14 +123,14 @@ def _program_body(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u, extra_u, c
 
     ``columns``: the start grid's model columns (:func:`_grid_columns`), when a batch
     sharing one geometry has computed them once for all items (no subsampling then).
+    ``sub_rows``: the start-finding subsample's rows (:func:`_subsample_rows`), required
+    when ``cfg.n_sub < cfg.n_total``.
     """
     loss = LOSSES[cfg.loss]
     if cfg.n_sub >= cfg.n_total:
         sub = d
-    elif sub_rows is not None:  # rows chosen on the host (_subsample_rows)
+    else:  # rows chosen on the host (_subsample_rows)
         sub = jax.tree_util.tree_map(lambda a: a[sub_rows], d)
-    else:
-        sub = _subsample(d, cfg.n_sub)
     starts = [] if extra_u is None else [extra_u]
     if cfg.n_grid_starts:
         u_grid, c_grid = _grid_starts(cfg, base, sub, grid_u, columns)
@@ -277,7 +277,7 @@ def _program_many(cfg: _Config, base, shared, batched, grid_u, extra_u, chunk: i
         g = shared["g"] if cfg.shared_geometry else item["g"]
         cos_i = shared["cos_i"] if cfg.shared_geometry else item["cos_i"]
         d = _Data(g, item["y"], item["sigma"], cos_i, item["weight"], item["mask"])
-        return _program_body(cfg, base, d, grid_u, extra_u, columns)
+        return _program_body(cfg, base, d, grid_u, extra_u, columns, item.get("rows"))
 
     # batch_size=None: a plain scan, one fit after another (each stops at its own step
     # count); chunk > 1 vectorises chunks (faster per fit on wide hardware, slower to compile).
@@ -926,6 +926,9 @@ def _fit_batch(ms, vals, sig, model, shared, chunk, options, masks=None) -> list
         "weight": jnp.broadcast_to(prob.data.weight, vals.shape),
         "mask": jnp.asarray(item_masks),
     }
+    if cfg.n_sub < cfg.n_total:  # each item's start-finding rows, as fit chooses them
+        batched["rows"] = jnp.asarray(np.stack([_subsample_rows(m, cfg.n_sub)
+                                                for m in item_masks]))
     shared_d = {}
     if shared:
         shared_d = {"g": prob.data.g, "cos_i": prob.data.cos_i}

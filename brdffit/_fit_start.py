@@ -156,22 +156,10 @@ def _grid_values(p: Param, k: int) -> np.ndarray:
 
 
 def _subsample_rows(mask: np.ndarray, n_sub: int) -> np.ndarray:
-    """Rows of ``n_sub`` fitted samples, evenly strided over the valid ones (host side: the
-    same rows as :func:`_subsample`, without a nonzero pass over the data in the program —
-    measured 38 ms at 1.46 M samples)."""
+    """Rows of ``n_sub`` fitted samples, evenly strided over the valid ones. Chosen on the
+    host from the mask (an in-program ``nonzero`` pass measured 38 ms at 1.46 M samples)."""
     rows = np.flatnonzero(mask.any(axis=1))
     if rows.size == 0:
         rows = np.zeros(1, dtype=np.int64)
     pos = np.floor(np.arange(n_sub) * ((rows.size - 1) / max(n_sub - 1, 1))).astype(np.int64)
     return rows[pos].astype(np.int32)
-
-
-def _subsample(d: _Data, n_sub: int) -> _Data:
-    """``n_sub`` fitted samples, evenly strided over the valid ones (static size)."""
-    n = d.y.shape[0]
-    row_ok = jnp.any(d.mask, axis=1)
-    n_ok = jnp.maximum(jnp.sum(row_ok), 1)
-    rows = jnp.nonzero(row_ok, size=n, fill_value=0)[0]
-    pos = jnp.floor(jnp.arange(n_sub) * ((n_ok - 1) / max(n_sub - 1, 1))).astype(jnp.int32)
-    idx = rows[pos]
-    return jax.tree_util.tree_map(lambda a: a[idx], d)

@@ -1,0 +1,100 @@
+"""The fit engine's shortcuts against their plain definitions (issue 8).
+
+The LM descent never forms the N×P Jacobian: it gets JᵀJ and Jᵀr from one tangent per
+parameter slot, summed over blocks of samples. Here they are compared with ``jax.jacfwd`` of
+the residual vector, for one and three channels and with the blocked path forced; the
+per-component ``geometry`` is compared with the vector helpers it writes out; and the host's
+subsample rows are checked to be evenly strided valid rows.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import brdffit
+import brdffit._fit as F  # noqa: N812
+import brdffit._fit_solver as S  # noqa: N812
+from brdffit._geometry import direction_to_spherical, dot, half_vector, reflect
+
+N = 300
+
+
+def _directions(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` random (ωi, ωo) pairs, uniform over the upper hemisphere."""
+    rng = np.random.default_rng(seed)
+
+    def one():
+        v = rng.standard_normal((n, 3))
+        v[:, 2] = np.abs(v[:, 2]) + 1e-3
+        return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+    return one(), one()
+
+
+def _problem(channels: int, loss: str):
+    rng = np.random.default_rng(3)
+    wi, wo = _directions(N, 5)
+    truth = brdffit.make_model("cook-torrance", kd=[0.3, 0.2, 0.1][:channels] if channels > 1
+                               else 0.3, ks=0.5, m=0.25, eta=1.5)
+    f = np.asarray(truth(wi, wo)).reshape(N, -1)
+    y = f * (1.0 + 0.02 * rng.standard_normal(f.shape))
+    sigma = 0.02 * np.abs(y) + 1e-3
+    ch = ("brdf",) if channels == 1 else ("r", "g", "b")
+    meas = brdffit.Measurement(wi=wi, wo=wo, values=y, sigma=sigma, channels=ch)
+    return F._prepare(meas, "cook-torrance", loss=loss, fixed=None, init=None, starts=None,
+                      max_theta=None, weights=None, solver="lm", rtol=F.RTOL, atol=F.ATOL,
+                      max_steps=F.MAX_STEPS, subsample=F.SUBSAMPLE)
+
+
+@pytest.mark.parametrize("channels,loss,block", [
+    (1, "relative", None), (3, "chi2", None), (1, "log", 64), (3, "relative", 64),
+])
+def test_normal_equations_equal_the_jacobian_products(channels, loss, block, monkeypatch):
+    prob = _problem(channels, loss)
+    cfg, base, d = prob.cfg, prob.base, prob.data
+    if block is not None:  # N = 300 rows: 4 blocks in the scan and a remainder of 44
+        monkeypatch.setattr(S, "NORMAL_BLOCK", block)
+    u = jnp.asarray(np.linspace(-0.9, 0.4, cfg.n_free))
+    lossf = F.LOSSES[cfg.loss]
+
+    def r_of_u(u):
+        return F._residual(lossf, F._model_from_u(cfg, base, u), d).reshape(-1)
+
+    J = jax.jacfwd(r_of_u)(u)
+    r = r_of_u(u)
+    normal = S._NormalEquations(cfg, base, d)
+    jtj, jtr = jax.jit(lambda u: normal(u))(u)
+    scale = float(jnp.max(jnp.abs(J.T @ J)))
+    np.testing.assert_allclose(np.asarray(jtj), np.asarray(J.T @ J), rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(np.asarray(jtr), np.asarray(J.T @ r), rtol=0,
+                               atol=1e-12 * float(jnp.max(jnp.abs(J.T @ r))))
+
+
+def test_geometry_equals_the_vector_helpers():
+    wi, wo = (jnp.asarray(a) for a in _directions(500, 9))
+    wi = wi.at[0].set(jnp.array([0.6, 0.0, 0.8]))  # a back-scatter pair: h = 0 → the normal
+    wo = wo.at[0].set(jnp.array([-0.6, 0.0, -0.8]))
+    g = brdffit.geometry(wi, wo)
+    h = half_vector(wi, wo)
+    expected = {
+        "cos_theta_i": wi[:, 2], "cos_theta_o": wo[:, 2], "cos_theta_h": h[:, 2],
+        "cos_theta_d": jnp.clip(dot(wi, h), -1.0, 1.0),
+        "cos_alpha": jnp.clip(dot(reflect(wi), wo), 0.0, 1.0),
+        "theta_h": direction_to_spherical(h)[0],
+    }
+    for name, want in expected.items():
+        np.testing.assert_allclose(np.asarray(getattr(g, name)), np.asarray(want),
+                                   rtol=0, atol=1e-15, err_msg=name)
+
+
+def test_subsample_rows_are_evenly_strided_valid_rows():
+    mask = np.zeros((1000, 2), bool)
+    mask[100:900:3, 1] = True
+    rows = F._subsample_rows(mask, 50)
+    valid = np.flatnonzero(mask.any(axis=1))
+    assert rows.shape == (50,) and np.all(mask[rows].any(axis=1))
+    assert rows[0] == valid[0] and rows[-1] == valid[-1]
+    assert np.all(np.diff(rows) > 0)
+    gaps = np.diff(np.searchsorted(valid, rows))
+    assert gaps.max() - gaps.min() <= 1
