@@ -16,6 +16,7 @@ from ._fit_problem import _Config, _Data, _set, _slot_value
 from ._geometry import Geometry
 from ._losses import LOSSES
 from ._models import AbstractBRDF
+from ._small_linalg import spd_solve
 
 # Grid of unbounded shape parameters (e.g. the Phong exponent): decades around the default.
 UNBOUNDED_DECADES = (-2.0, 3.0)
@@ -33,8 +34,10 @@ def _grid_columns(cfg: _Config, base: AbstractBRDF, g: Geometry, grid_u: Array, 
     Every amplitude (kd, ks) enters the model linearly, so at grid point k
     f = f0[k] + Σ_j a_j · B[k, j] exactly, with f0 the model at zero amplitudes and B[k, j]
     the change from amplitude j = 1. Depends on the geometry only (not on the measured
-    values), so a batch sharing one geometry computes it once. Returns f0 (G, N, C) and
-    B (G, A, N, C).
+    values), so a batch sharing one geometry computes it once. Returns f0 (G, C, N) and
+    B (G, C, A, N): samples on the last axis, where XLA's reductions over them are fast
+    (measured, 48 points × 2 amplitudes × 10³ samples: 105 µs per fit, against 260 µs with
+    samples first).
     """
     amp = [s for s in cfg.slots if s.amplitude]
     shp = [s for s in cfg.slots if not s.amplitude]
@@ -42,7 +45,7 @@ def _grid_columns(cfg: _Config, base: AbstractBRDF, g: Geometry, grid_u: Array, 
 
     def values(m):
         f = m.evaluate(g)
-        return jnp.broadcast_to(f[:, None] if f.ndim == 1 else f, shape)
+        return jnp.broadcast_to(f[:, None] if f.ndim == 1 else f, shape).T  # (C, N)
 
     def one(us):
         shape_vals = [
@@ -56,7 +59,7 @@ def _grid_columns(cfg: _Config, base: AbstractBRDF, g: Geometry, grid_u: Array, 
             unit = list(zeros)
             unit[j] = _slot_value(s, jnp.ones(s.size))
             cols.append(values(_set(m0, [t.name for t in amp], unit)) - f0)
-        B = jnp.stack(cols) if cols else jnp.zeros((0,) + shape, f0.dtype)
+        B = jnp.stack(cols, axis=1) if cols else jnp.zeros((shape[1], 0, shape[0]), f0.dtype)
         return f0, B
 
     return jax.vmap(one)(grid_u)
@@ -65,6 +68,12 @@ def _grid_columns(cfg: _Config, base: AbstractBRDF, g: Geometry, grid_u: Array, 
 def _grid_starts(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u: Array, columns=None):
     """For every grid point of the shape parameters: best amplitudes → (u (G, P), cost (G,)).
 
+    At each point the amplitudes a minimise the weighted linear problem
+    ½ Σ w_n² (f0_n + Σ_j a_j B_jn − y_n)², w the loss's local slope |∂r/∂f| at f = y, over
+    every active set (amplitudes held at their lower bound or free), clipped to their range.
+    For a loss affine in f (relative, absolute, chi2, ngan: r = w (f − y) exactly) this *is*
+    the cost, so its value comes from the same normal equations,
+    ½ (aᵀMa − 2vᵀa + tᵀt); for the others the residual is evaluated at every point.
     ``columns``: :func:`_grid_columns` of ``d``'s geometry, when already computed.
     """
     loss = LOSSES[cfg.loss]
@@ -73,30 +82,32 @@ def _grid_starts(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u: Array, colu
     if columns is None:
         columns = _grid_columns(cfg, base, d.g, grid_u, d.y.shape)
     f0_all, B_all = columns
+    c = cfg.n_channels
     # Local weight of each value: |∂r/∂f_model| at f_model = f_meas (1/σ for chi2, 1/f for
     # relative/log, cos θi for ngan, …), so the linear problem approximates the loss.
     ones = jnp.ones_like(d.y)
-
-    def res_of_f(f):
-        r = loss.residual(f, d.y, d.sigma, d.cos_i[:, None], d.weight)
-        return jnp.where(d.mask, r, 0.0)
-
     _, wl = jax.jvp(
         lambda f: loss.residual(f, d.y, d.sigma, d.cos_i[:, None], d.weight), (d.y,), (ones,)
     )
-    wl = jnp.where(d.mask & jnp.isfinite(wl), jnp.abs(wl), 0.0)
-    c = cfg.n_channels
+    wl = jnp.where(d.mask & jnp.isfinite(wl), jnp.abs(wl), 0.0).T  # (C, N)
+    y = d.y.T
+    exact_quadratic = loss.affine and (c == 1 or all(s.channelled for s in amp))
     lo = jnp.array([[_amp_lo(s.param)] for s in amp]).reshape(n_amp)
     hi = jnp.array([[_amp_hi(s.param)] for s in amp]).reshape(n_amp)
     # All subsets of amplitudes allowed to move off their lower bound (active sets).
     subsets = jnp.array(list(itertools.product([False, True], repeat=n_amp)), dtype=bool)
 
-    def one(us, f0, B0):
+    def res_of_f(f):  # f (C, N)
+        r = loss.residual(f.T, d.y, d.sigma, d.cos_i[:, None], d.weight)
+        return jnp.where(d.mask, r, 0.0)
+
+    def one(us, f0, B0):  # f0 (C, N), B0 (C, A, N)
+        t = wl * (y - f0)  # (C, N)
+        tt = jnp.sum(t * t)
         if n_amp:
-            B = B0 * wl[None]  # (A, N, C)
-            t = wl * (d.y - f0)
-            M = jnp.einsum("anc,bnc->cab", B, B)  # (C, A, A)
-            v = jnp.einsum("anc,nc->ca", B, t)  # (C, A)
+            B = B0 * wl[:, None]  # (C, A, N)
+            M = jnp.sum(B[:, :, None] * B[:, None, :], axis=-1)  # (C, A, A)
+            v = jnp.sum(B * t[:, None], axis=-1)  # (C, A)
             ridge = RIDGE * jnp.trace(M, axis1=1, axis2=2)[:, None, None] + 1e-300
             eye = jnp.eye(n_amp)
 
@@ -104,7 +115,7 @@ def _grid_starts(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u: Array, colu
                 outer = sub[:, None] & sub[None, :]
                 Ms = jnp.where(outer, M, 0.0) + eye * (ridge + jnp.where(sub, 0.0, 1.0))
                 vs = jnp.where(sub, v, 0.0)
-                a = jnp.linalg.solve(Ms, vs[..., None])[..., 0]
+                a = spd_solve(Ms, vs)
                 a = jnp.where(jnp.isfinite(a), a, lo)
                 a = jnp.clip(jnp.where(sub, a, lo), lo, hi)
                 obj = jnp.einsum("ca,cab,cb->c", a, M, a) - 2.0 * jnp.einsum("ca,ca->c", v, a)
@@ -113,6 +124,9 @@ def _grid_starts(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u: Array, colu
             a_all, obj_all = jax.vmap(solve_subset)(subsets)  # (S, C, A), (S, C)
             best = jnp.argmin(jnp.where(jnp.isfinite(obj_all), obj_all, jnp.inf), axis=0)
             a = a_all[best, jnp.arange(c)]  # (C, A)
+            obj = jnp.sum(obj_all[best, jnp.arange(c)])
+        else:
+            obj = jnp.zeros((), tt.dtype)
         parts = []
         k = 0
         for s in cfg.slots:
@@ -124,11 +138,13 @@ def _grid_starts(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u: Array, colu
                 parts.append(jnp.full((s.size,), us[k]))
                 k += 1
         u = jnp.concatenate(parts) if parts else jnp.zeros(0)
+        if exact_quadratic:
+            return u, 0.5 * (obj + tt)
         # The model at the start, exactly (linear in the amplitudes as they enter u).
         f = f0
         for j, s in enumerate(amp):
             x = s.param.to_physical(u[s.start : s.start + s.size])
-            f = f + (x if s.channelled else x[0]) * B0[j]
+            f = f + (x if s.channelled else x[:1])[:, None] * B0[:, j]
         r = res_of_f(f)
         return u, 0.5 * jnp.sum(r * r)
 

@@ -65,6 +65,7 @@ class Loss(NamedTuple):
     positive_data: bool  # samples with f_meas ≤ 0 are masked (division or log of f_meas)
     noise_normalised: bool  # residuals are in units of σ (covariance needs no rescaling)
     description: str
+    affine: bool = False  # r = w·(f_model − f_meas) with w independent of f_model
 
 
 def _relative(f, y, sigma, cos_i, w):
@@ -106,12 +107,12 @@ def _cube_root(f, y, sigma, cos_i, w):
 LOSSES: dict[str, Loss] = {
     loss.name: loss
     for loss in (
-        Loss("relative", _relative, False, True, False, "f_model/f_meas − 1"),
-        Loss("absolute", _absolute, False, False, False, "f_model − f_meas (1/sr)"),
-        Loss("chi2", _chi2, True, False, True, "(f_model − f_meas)/σ"),
+        Loss("relative", _relative, False, True, False, "f_model/f_meas − 1", True),
+        Loss("absolute", _absolute, False, False, False, "f_model − f_meas (1/sr)", True),
+        Loss("chi2", _chi2, True, False, True, "(f_model − f_meas)/σ", True),
         Loss("log", _log, False, True, False, "ln f_model − ln f_meas"),
         Loss("ngan", _ngan, False, False, False,
-             "√w (f_model − f_meas) cos θi (Ngan et al. 2005)"),
+             "√w (f_model − f_meas) cos θi (Ngan et al. 2005)", True),
         Loss("low-log", _low_log, False, False, False,
              "ln(1 + f_model cos θi) − ln(1 + f_meas cos θi) (Löw et al. 2012)"),
         Loss("cube-root", _cube_root, False, False, False,

@@ -98,3 +98,21 @@ def test_subsample_rows_are_evenly_strided_valid_rows():
     assert np.all(np.diff(rows) > 0)
     gaps = np.diff(np.searchsorted(valid, rows))
     assert gaps.max() - gaps.min() <= 1
+
+
+@pytest.mark.parametrize("channels,loss", [(1, "relative"), (3, "chi2"), (1, "log"),
+                                           (3, "ngan")])
+def test_grid_start_costs_are_the_costs_at_the_grid_starts(channels, loss):
+    """The start grid's cost of each point (from the linear amplitude problem's normal
+    equations for affine losses, from the residual otherwise) is the fit's cost there."""
+    import brdffit._fit_start as ST  # noqa: N812
+
+    prob = _problem(channels, loss)
+    cfg, base, d = prob.cfg, prob.base, prob.data
+    assert F.LOSSES[loss].affine == (loss != "log")
+    u_grid, c_grid = ST._grid_starts(cfg, base, d, prob.grid_u)
+    assert u_grid.shape == (len(prob.grid_u), cfg.n_free)
+    lossf = F.LOSSES[cfg.loss]
+    exact = np.array([float(F._cost(lossf, F._model_from_u(cfg, base, u), d)) for u in u_grid])
+    np.testing.assert_allclose(np.asarray(c_grid), exact, rtol=1e-9)
+    assert np.min(exact) < np.max(exact)  # the grid points differ

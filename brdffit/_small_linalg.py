@@ -1,0 +1,46 @@
+"""Small symmetric positive definite solves written out elementwise (Cholesky, unrolled).
+
+The fit's linear systems are tiny (the start grid's 2×2 amplitude problems, the LM step's
+P×P normal equations with P ≤ 8 for the registered models) and come in batches (grid
+points × active sets, or fits vectorised together). LAPACK's ``potrf``/``getrf`` custom calls
+run once per matrix with a fixed cost of microseconds each; written out as elementwise
+operations over the batch axes, XLA fuses the whole solve into a few loops. Measured (start
+grid, 48 points × 4 active sets, 10³ samples, 2-core CPU): see ``_fit_start``.
+"""
+
+import jax.numpy as jnp
+from jaxtyping import Array
+
+UNROLL_MAX = 8  # larger systems use jnp.linalg (the unrolled code grows as n³)
+
+
+def spd_solve(a: Array, b: Array) -> Array:
+    """x with a x = b for symmetric positive definite ``a`` (..., n, n), ``b`` (..., n).
+
+    Cholesky a = L Lᵀ (Golub & Van Loan, *Matrix Computations*, Alg. 4.2.1), then forward
+    and back substitution, every entry an elementwise expression over the batch axes. A
+    matrix that is not positive definite gives NaN (the callers test ``isfinite``).
+    """
+    n = a.shape[-1]
+    if n > UNROLL_MAX:
+        chol = jnp.linalg.cholesky(a)
+        z = jnp.linalg.solve(chol, b[..., None])
+        return jnp.linalg.solve(jnp.swapaxes(chol, -1, -2), z)[..., 0]
+    L = [[None] * n for _ in range(n)]
+    for j in range(n):
+        s = a[..., j, j] - sum((L[j][k] * L[j][k] for k in range(j)), jnp.zeros_like(a[..., 0, 0]))
+        d = jnp.sqrt(s)
+        L[j][j] = d
+        for i in range(j + 1, n):
+            t = a[..., i, j] - sum((L[i][k] * L[j][k] for k in range(j)),
+                                   jnp.zeros_like(a[..., 0, 0]))
+            L[i][j] = t / d
+    z = []
+    for i in range(n):
+        t = b[..., i] - sum((L[i][k] * z[k] for k in range(i)), jnp.zeros_like(b[..., 0]))
+        z.append(t / L[i][i])
+    x = [None] * n
+    for i in reversed(range(n)):
+        t = z[i] - sum((L[k][i] * x[k] for k in range(i + 1, n)), jnp.zeros_like(b[..., 0]))
+        x[i] = t / L[i][i]
+    return jnp.stack(x, axis=-1)
