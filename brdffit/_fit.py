@@ -46,6 +46,7 @@ AIC = n ln(Σr²/n) + 2P and BIC = n ln(Σr²/n) + P ln n (Burnham & Anderson 20
 """
 
 import dataclasses
+import functools
 import itertools
 import math
 import time
@@ -82,7 +83,7 @@ from ._losses import LOSSES, Loss, get_loss
 from ._measurement import Measurement
 from ._models import AbstractBRDF, make_model, model_class, suggest
 from ._models.base import AbstractLobeBRDF
-from ._result import ComparisonResult, FitResult
+from ._result import ComparisonResult, Deferred, FitResult
 
 # --- solver configuration (named once) ----------------------------------------------------
 SOLVERS = ("lm", "gauss-newton", "dogleg")
@@ -505,32 +506,38 @@ def _prepare(
 
 
 # --- turning the program's output into a FitResult ----------------------------------------
-def _covariance(H: np.ndarray, s2: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _covariance(H: np.ndarray, s2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Cov = s² (JᵀJ)⁻¹ via a column-scaled eigendecomposition; undetermined → inf.
 
+    ``H`` (..., P, P) and ``s2`` (...) may carry leading batch axes (one per fit).
     Returns (covariance, correlation, identifiable mask).
     """
-    p = H.shape[0]
+    H = np.asarray(H, dtype=float)
+    p = H.shape[-1]
+    lead = H.shape[:-2]
     if p == 0:
-        return np.zeros((0, 0)), np.zeros((0, 0)), np.zeros(0, bool)
-    dscale = np.sqrt(np.clip(np.diag(H), 0.0, None))
+        return np.zeros(lead + (0, 0)), np.zeros(lead + (0, 0)), np.zeros(lead + (0,), bool)
+    s2 = np.asarray(s2, dtype=float)[..., None, None]
+    dscale = np.sqrt(np.clip(np.diagonal(H, axis1=-2, axis2=-1), 0.0, None))
     ok_col = dscale > 0
     ds = np.where(ok_col, dscale, 1.0)
-    Hn = H / np.outer(ds, ds)
-    evals, V = np.linalg.eigh(Hn)
-    good = evals > RCOND * max(evals.max(), 0.0)
-    inv = (V[:, good] / evals[good]) @ V[:, good].T
-    cov = s2 * inv / np.outer(ds, ds)
+    outer = ds[..., :, None] * ds[..., None, :]
+    evals, V = np.linalg.eigh(H / outer)
+    good = evals > RCOND * np.maximum(evals.max(axis=-1, keepdims=True), 0.0)
+    inv_e = np.divide(1.0, evals, out=np.zeros_like(evals), where=good)
+    inv = np.einsum("...ik,...k,...jk->...ij", V, inv_e, V)
+    cov = s2 * inv / outer
     # Parameters touched by a (near-)null direction are not determined by the data.
-    ident = ok_col & ~np.any(np.abs(V[:, ~good]) > 1e-3, axis=1)
-    se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    cov[~ident, :] = np.inf
-    cov[:, ~ident] = np.inf
+    ident = ok_col & ~np.any((np.abs(V) > 1e-3) & ~good[..., None, :], axis=-1)
+    se = np.sqrt(np.clip(np.diagonal(cov, axis1=-2, axis2=-1), 0.0, None))
+    bad = ~ident
+    cov = np.where(bad[..., :, None] | bad[..., None, :], np.inf, cov)
     se = np.where(ident, se, np.inf)
-    corr = np.eye(p)
-    both = np.outer(ident & (se > 0), ident & (se > 0))
+    eye = np.eye(p, dtype=bool)
+    both = (ident & (se > 0))[..., :, None] & (ident & (se > 0))[..., None, :]
     with np.errstate(invalid="ignore", divide="ignore"):
-        corr = np.where(both, cov / np.outer(se, se), np.where(np.eye(p, dtype=bool), 1.0, 0.0))
+        corr = np.where(both, cov / (se[..., :, None] * se[..., None, :]),
+                        np.where(eye, 1.0, 0.0))
     return cov, np.clip(corr, -1.0, 1.0), ident
 
 
@@ -548,7 +555,10 @@ def _lobe_sample_count(model: AbstractBRDF, d: _Data) -> Array:
 
 
 def _diagnose(prob: _Problem, x: np.ndarray, ident: np.ndarray, se: np.ndarray,
-              lobe_samples: int) -> list:
+              lobe_samples: int, n_grazing: int) -> list:
+    """Notes on a fit: parameters at a bound, undetermined parameters, a lobe narrower than
+    the sampling, a poorly constrained Fresnel term (``n_grazing`` fitted samples beyond
+    GRAZING_DEG)."""
     notes = []
     for s in prob.cfg.slots:
         p = s.param
@@ -566,7 +576,6 @@ def _diagnose(prob: _Problem, x: np.ndarray, ident: np.ndarray, se: np.ndarray,
             "the data do not determine " + ", ".join(bad) + " (their standard errors are "
             "infinite; fix them with fixed={...} or use a simpler model)"
         )
-    row_ok = prob.mask.any(axis=1)
     ks_slot = next((s for s in prob.cfg.slots if s.name == "ks"), None)
     ks_on = ks_slot is None or np.all(x[ks_slot.start : ks_slot.start + ks_slot.size] > 1e-6)
     if ks_on:
@@ -579,9 +588,7 @@ def _diagnose(prob: _Problem, x: np.ndarray, ident: np.ndarray, se: np.ndarray,
             )
     eta_slot = next((s for s in prob.cfg.slots if s.name == "eta"), None)
     if eta_slot is not None:
-        c_grazing = math.cos(math.radians(GRAZING_DEG))
-        grazing = (prob.cos_i < c_grazing) | (prob.cos_o < c_grazing)
-        n_graz = int(np.sum(grazing & row_ok))
+        n_graz = n_grazing
         rel = se[eta_slot.start] / max(x[eta_slot.start] - 1.0, 1e-12)
         if n_graz < GRAZING_MIN and (rel > 0.5 or not np.isfinite(rel)):
             notes.append(
@@ -591,61 +598,98 @@ def _diagnose(prob: _Problem, x: np.ndarray, ident: np.ndarray, se: np.ndarray,
     return notes
 
 
-def _result_from(prob: _Problem, out: dict, wall: float) -> FitResult:
-    cfg = prob.cfg
-    x = np.asarray(out["x"], dtype=float)
-    r = np.asarray(out["r"], dtype=float)
-    f = np.asarray(out["f"], dtype=float)
-    cost = float(out["cost"])
-    n = int(prob.mask.sum())
-    p = cfg.n_free
-    ss = 2.0 * cost
-    dof = max(n - p, 1)
-    s2 = 1.0 if prob.loss.noise_normalised else ss / dof
-    cov, corr, ident = _covariance(np.asarray(out["H"], dtype=float), s2)
-    se_flat = np.sqrt(np.clip(np.diag(cov), 0.0, None)) if p else np.zeros(0)
-    model = _set(prob.base, [s.name for s in cfg.slots], [
+def _fitted_model(base: AbstractBRDF, cfg: _Config, x: np.ndarray) -> AbstractBRDF:
+    """The model with the fitted flat parameters ``x`` (host values) set."""
+    return _set(base, [s.name for s in cfg.slots], [
         jnp.asarray(x[s.start : s.start + s.size] if s.channelled else x[s.start])
         for s in cfg.slots
     ])
-    params = model.params()
-    stderr = {k: (np.zeros_like(v) if np.ndim(v) else 0.0) for k, v in params.items()}
-    for s in cfg.slots:
-        seg = se_flat[s.start : s.start + s.size]
-        stderr[s.name] = seg.copy() if s.channelled else float(seg[0])
-    chi2 = red = None
-    if prob.sigma is not None:
-        chi2 = float(np.sum(((f - prob.y) / prob.sigma)[prob.mask] ** 2))
-        red = chi2 / dof
+
+
+def _result_from(prob: _Problem, out: dict, wall: float) -> FitResult:
+    """The FitResult of one fit (``out``: the program's host outputs)."""
+    batch = {k: np.asarray(v)[None] for k, v in out.items()}
+    return _results_from(prob, batch, wall, prob.mask[None], prob.y[None],
+                         None if prob.sigma is None else prob.sigma[None],
+                         prob.cos_i[None], prob.cos_o[None])[0]
+
+
+def _results_from(prob: _Problem, out: dict, wall: float, masks, ys, sigmas, cos_i,
+                  cos_o) -> list[FitResult]:
+    """FitResults of a batch of B fits of one configuration: ``out`` holds the program's
+    outputs with a leading batch axis; ``masks``, ``ys``, ``sigmas`` (B, N, C), ``cos_i``,
+    ``cos_o`` (B, N) the items' data. Statistics and covariances are computed for the whole
+    batch at once; each result's model is built on first use (:class:`Deferred`)."""
+    cfg = prob.cfg
+    b = masks.shape[0]
+    x = np.asarray(out["x"], dtype=float).reshape(b, -1)
+    r = np.asarray(out["r"], dtype=float)
+    f = np.asarray(out["f"], dtype=float)
+    cost = np.asarray(out["cost"], dtype=float).reshape(b)
+    n = masks.reshape(b, -1).sum(axis=1)
+    p = cfg.n_free
+    ss = 2.0 * cost
+    dof = np.maximum(n - p, 1)
+    s2 = np.ones(b) if prob.loss.noise_normalised else ss / dof
+    cov, corr, ident = _covariance(np.asarray(out["H"], dtype=float).reshape(b, p, p), s2)
+    se = np.sqrt(np.clip(np.diagonal(cov, axis1=-2, axis2=-1), 0.0, None))
+    chi2 = None
+    if sigmas is not None:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            z = np.where(masks, (f - ys) / sigmas, 0.0)
+        chi2 = np.sum(z * z, axis=(1, 2))
     if prob.loss.noise_normalised:
         nll2 = ss
     else:
-        nll2 = n * math.log(max(ss / n, 1e-300))
+        nll2 = n * np.log(np.maximum(ss / n, 1e-300))
     aic = nll2 + 2.0 * p
-    bic = nll2 + p * math.log(n)
-    code = int(out["result"])
-    finite = np.all(np.isfinite(x)) and math.isfinite(cost)
-    converged = bool(code == 0 and finite)
-    steps = int(out["steps"])
-    notes = _diagnose(prob, x, ident, se_flat, int(out["lobe_samples"]))
-    if converged:
-        msg = (f"converged after {steps} steps (changes in parameters and residuals below "
-               f"rtol={cfg.rtol:g})")
-    else:
-        why = optx.RESULTS._index_to_message[code].split("\n")[0] if code else "non-finite cost"
-        msg = f"did not converge after {steps} steps: {why} {FAILURE_HINTS}"
-    if notes:
-        msg += "; note: " + "; ".join(notes)
-    residuals = np.where(prob.mask, r, np.nan)[: prob.n_orig]
-    return FitResult(
-        model=model, model_name=cfg.cls.NAME, params=params, stderr=stderr, covariance=cov,
-        correlation=corr, param_labels=list(prob.labels), cost=cost,
-        rmse=math.sqrt(ss / n), chi2=chi2, reduced_chi2=red, aic=aic, bic=bic, n_samples=n,
-        n_params=p, converged=converged, message=msg, n_steps=steps, wall_time_s=wall,
-        residuals=residuals, loss=prob.loss.name, channels=prob.channels,
-        fixed=dict(prob.fixed), n_steps_start=int(out["steps_start"]), solver=cfg.solver,
-        n_starts=prob.n_starts,
-    )
+    bic = nll2 + p * np.log(n)
+    codes = np.asarray(out["result"]).reshape(b)
+    steps = np.asarray(out["steps"]).reshape(b)
+    steps_start = np.asarray(out["steps_start"]).reshape(b)
+    lobe = np.asarray(out["lobe_samples"]).reshape(b)
+    finite = np.all(np.isfinite(x), axis=1) & np.isfinite(cost)
+    c_grazing = math.cos(math.radians(GRAZING_DEG))
+    grazing = ((cos_i < c_grazing) | (cos_o < c_grazing)) & masks.any(axis=2)
+    n_grazing = grazing.sum(axis=1)
+    residuals = np.where(masks, r, np.nan)[:, : prob.n_orig]
+    base_params = prob.base.params()  # fixed parameters included; slots replaced below
+    names = [s.name for s in cfg.slots]
+    results = []
+    for i in range(b):
+        xi = x[i]
+        params = dict(base_params)
+        stderr = {k: (np.zeros_like(v) if np.ndim(v) else 0.0) for k, v in params.items()}
+        for s in cfg.slots:
+            seg = slice(s.start, s.start + s.size)
+            params[s.name] = xi[seg].copy() if s.channelled else float(xi[s.start])
+            stderr[s.name] = se[i, seg].copy() if s.channelled else float(se[i, s.start])
+        code = int(codes[i])
+        converged = bool(code == 0 and finite[i])
+        notes = _diagnose(prob, xi, ident[i], se[i], int(lobe[i]), int(n_grazing[i]))
+        if converged:
+            msg = (f"converged after {steps[i]} steps (changes in parameters and residuals "
+                   f"below rtol={cfg.rtol:g})")
+        else:
+            why = (optx.RESULTS._index_to_message[code].split("\n")[0] if code
+                   else "non-finite cost")
+            msg = f"did not converge after {steps[i]} steps: {why} {FAILURE_HINTS}"
+        if notes:
+            msg += "; note: " + "; ".join(notes)
+        results.append(FitResult(
+            model=Deferred(functools.partial(_fitted_model, prob.base, cfg, xi)) if names
+            else prob.base,
+            model_name=cfg.cls.NAME, params=params, stderr=stderr, covariance=cov[i],
+            correlation=corr[i], param_labels=list(prob.labels), cost=float(cost[i]),
+            rmse=math.sqrt(ss[i] / n[i]), chi2=None if chi2 is None else float(chi2[i]),
+            reduced_chi2=None if chi2 is None else float(chi2[i] / dof[i]),
+            aic=float(aic[i]), bic=float(bic[i]), n_samples=int(n[i]), n_params=p,
+            converged=converged, message=msg, n_steps=int(steps[i]), wall_time_s=wall,
+            residuals=residuals[i], loss=prob.loss.name, channels=prob.channels,
+            fixed=dict(prob.fixed), n_steps_start=int(steps_start[i]), solver=cfg.solver,
+            n_starts=prob.n_starts,
+        ))
+    return results
 
 
 # --- per-channel independent fits -----------------------------------------------------------
@@ -940,17 +984,14 @@ def _fit_batch(ms, vals, sig, model, shared, chunk, options, masks=None) -> list
                         int(max(1, min(chunk, b))))
     out = jax.tree_util.tree_map(np.asarray, out)
     wall = (time.perf_counter() - t0) / b
-    results = []
-    for i in range(b):
-        item = {k: v[i] for k, v in out.items()}
-        m_i = first if shared else ms[i]
-        p_i = dataclasses.replace(
-            prob, cfg=cfg, mask=item_masks[i], y=vals[i],
-            sigma=None if sig is None else sig[i],
-            cos_i=m_i.wi[:, 2], cos_o=m_i.wo[:, 2],
-        )
-        results.append(_result_from(p_i, item, wall))
-    return results
+    if shared:
+        cos_i = np.broadcast_to(first.wi[:, 2], item_masks.shape[:2])
+        cos_o = np.broadcast_to(first.wo[:, 2], item_masks.shape[:2])
+    else:
+        cos_i = np.stack([m.wi[:, 2] for m in ms])
+        cos_o = np.stack([m.wo[:, 2] for m in ms])
+    return _results_from(dataclasses.replace(prob, cfg=cfg), out, wall, item_masks, vals, sig,
+                         cos_i, cos_o)
 
 
 def compare(

@@ -46,6 +46,36 @@ def _param_value(v: Any) -> float | np.ndarray:
     return float(a) if a.ndim == 0 else a
 
 
+class Deferred:
+    """A value built on first use: what a batch of fits stores as each result's model
+    (building 10⁴ eqx modules of device arrays costs ~0.5 ms each; most are never read)."""
+
+    __slots__ = ("build",)
+
+    def __init__(self, build):
+        self.build = build
+
+
+class _DeferredField:
+    """Dataclass field descriptor: holds a value and builds a :class:`Deferred` on first
+    read (Python's descriptor-typed dataclass fields; no default, so the field stays
+    required)."""
+
+    def __set_name__(self, owner, name):
+        self.attr = f"_{name}_value"
+
+    def __get__(self, obj, objtype=None):
+        if obj is None:
+            raise AttributeError("no default")  # dataclasses: the field has no default
+        v = obj.__dict__[self.attr]
+        if isinstance(v, Deferred):
+            v = obj.__dict__[self.attr] = v.build()
+        return v
+
+    def __set__(self, obj, value):
+        obj.__dict__[self.attr] = value
+
+
 @dataclasses.dataclass(eq=False)
 class FitResult:
     """Everything a fit found: parameters, how well they are known, and how good the fit is.
@@ -73,7 +103,7 @@ class FitResult:
       solver: solver name; n_starts: number of starts run.
     """
 
-    model: Any
+    model: Any = _DeferredField()
     model_name: str
     params: dict[str, Any]
     stderr: dict[str, Any]
