@@ -138,13 +138,17 @@ def _program_body(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u, extra_u, c
         order = jnp.argsort(jnp.where(jnp.isfinite(c_grid), c_grid, jnp.inf))
         starts.append(u_grid[order[: cfg.n_grid_starts]])
     u0 = jnp.concatenate(starts, axis=0)
-    # The starts run as one batch inside this program; lax.map (not vmap) so that each
-    # start stops at its own step count and the while-loop is compiled once.
+    # The starts run vectorised (vmap: one while-loop whose steps serve every start; each
+    # runs until the slowest stops, their per-step overhead is shared). Measured against
+    # lax.map (one start after another): N = 10³ 7.5 → 6.8 ms, 10⁴ 15.4 → 13.8, 10⁵ 45 → 39.
     # Starts on a subsample only need their basin: its optimum differs from the full data's
     # by sampling noise far above RTOL, so they stop at the looser START_RTOL.
-    cfg_s = cfg if cfg.n_sub >= cfg.n_total else dataclasses.replace(
+    one_stage = cfg.n_sub >= cfg.n_total
+    keep_jtj = cfg.solver == "lm" and cfg.n_free > 0  # the LM descent holds JᵀJ (reused below)
+    cfg_s = cfg if one_stage else dataclasses.replace(
         cfg, rtol=max(cfg.rtol, START_RTOL), atol=max(cfg.atol, START_ATOL))
-    u_s, res_s, steps_s = jax.lax.map(lambda u: _solve(cfg_s, base, sub, u), u0)
+    out_s = jax.vmap(lambda u: _solve(cfg_s, base, sub, u, with_jtj=one_stage and keep_jtj))(u0)
+    u_s, res_s, steps_s = out_s[:3]
     steps_all = jnp.sum(steps_s)
     ok_s = jnp.all(jnp.isfinite(u_s), axis=1)
     u_s = jnp.where(ok_s[:, None], u_s, u0)  # never hand on a NaN: fall back to the start
@@ -152,8 +156,8 @@ def _program_body(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u, extra_u, c
     best = jnp.argmin(jnp.where(jnp.isfinite(cost_s), cost_s, jnp.inf))
     u_b = u_s[best]
     H_u = None
-    if cfg.n_sub < cfg.n_total:
-        if cfg.solver == "lm" and cfg.n_free:
+    if not one_stage:
+        if keep_jtj:
             u_f, res_f, steps_f, H_u = _solve(cfg, base, d, u_b, with_jtj=True)
         else:
             u_f, res_f, steps_f = _solve(cfg, base, d, u_b)
@@ -161,6 +165,9 @@ def _program_body(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u, extra_u, c
         u_f = jnp.where(ok_f, u_f, u_b)
     else:
         u_f, res_f, steps_f = u_b, res_s[best], steps_s[best]
+        ok_f = ok_s[best]
+        if keep_jtj:
+            H_u = out_s[3][best]  # the starts ran on all data: the winner's JᵀJ is final
         steps_s = jnp.zeros_like(steps_s)  # no separate start-finding stage
     x = _u_to_x(cfg, u_f)
 
