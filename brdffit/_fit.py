@@ -15,8 +15,9 @@ model f_r(ωi → ωo; p) minimising ½ Σ r(f_model, f_meas)² for a residual r
    each point of a grid over the *shape* parameters (n, m, σ, η) the best amplitudes follow
    from a small weighted linear least-squares problem (bounded by active-set enumeration).
    The grid is evaluated on a strided subsample of at most ``SUBSAMPLE`` values; the
-   ``N_STARTS`` best grid points are refined as one batch (``lax.map`` inside the same
-   program) by the solver on the subsample, and the best of them is refined on the full data.
+   ``N_STARTS`` best grid points are refined as one vectorised batch (``vmap`` inside the
+   same program) by the solver on the subsample, and the best of them is refined on the
+   full data.
 4. **Solver.** Levenberg–Marquardt composed from optimistix parts (its Gauss–Newton
    framework, ``ClassicalTrustRegion(high_cutoff=0.5)`` — less conservative than the
    default, measured to save steps — and a descent of our own): the damped normal equations
@@ -28,9 +29,13 @@ model f_r(ωi → ωo; p) minimising ½ Σ r(f_model, f_meas)² for a residual r
    rematerialised (``jax.checkpoint``), so its loop state holds no model intermediates.
    Gauss–Newton and Dogleg (stock optimistix) are selectable.
 5. **One compile** per (model, data shape, options): starts, batch of solves, refinement and
-   the final Jacobian are one ``eqx.filter_jit`` program; :func:`fit_many` runs that same
-   program over a batch with ``lax.map`` (chunks of ``chunk_size`` vectorised), not a
-   Python loop of compiles nor a ``vmap`` of whole while-loops.
+   the final Jacobian are one ``eqx.filter_jit`` program. :func:`fit_many` compiles one
+   program for a whole batch, not a Python loop of compiles nor a ``vmap`` of whole
+   while-loops (which would run every fit as long as the slowest): small items (starts on
+   all samples) are solved in a *pool* of vectorised lanes, each lane taking the next
+   waiting solve when its own stops (``_fit_solver._solve_pool``, optimistix's
+   ``init``/``step``/``terminate`` vmapped over lanes); larger ones run through
+   ``lax.map``.
 
 The parts live in small modules: ``_fit_problem`` (the static description and the flat
 parameter vector), ``_fit_start`` (item 3), ``_fit_solver`` (item 4) and ``_fit_cache``
@@ -75,7 +80,7 @@ from ._fit_problem import (
     _Slot,
     _u_to_x,
 )
-from ._fit_solver import _normal_equations, _solve
+from ._fit_solver import _normal_equations, _solve, _solve_pool
 from ._fit_solver import _NormalEquations as _NormalEquations  # re-exported (benchmarks)
 from ._fit_start import _grid_columns, _grid_starts, _grid_values, _subsample_rows
 from ._geometry import Geometry, geometry, reflect, spherical_to_direction
@@ -96,7 +101,9 @@ START_ATOL = 1e-8
 SUBSAMPLE = 4096  # values used for the grid and the multi-start batch
 GRID_POINTS = 48  # points of the grid over the shape parameters (all dimensions together)
 N_STARTS = 4  # solver starts taken from the best grid points
-CHUNK_SIZE = 1  # fits vectorised together inside fit_many's lax.map (1: a plain scan).
+POOL_LANES = 64  # fit_many: solves stepped together in the pool of lanes (_solve_pool)
+CHUNK_SIZE = 1  # fit_many without the pool (two-stage items, lanes=0): fits vectorised
+# together inside its lax.map (1: a plain scan).
 # Every fit of a chunk runs as many steps as its slowest. Measured on 2 CPU cores, 1024 clean
 # Cook–Torrance fits of 10³ samples: chunks of 64 were ~1.4× faster (128: 1.1–1.4×, 256:
 # slower), but one hard item then holds up 63 others; a plain scan stays the default.
@@ -127,53 +134,69 @@ def _program_body(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u, extra_u, c
     ``sub_rows``: the start-finding subsample's rows (:func:`_subsample_rows`), required
     when ``cfg.n_sub < cfg.n_total``.
     """
-    loss = LOSSES[cfg.loss]
-    if cfg.n_sub >= cfg.n_total:
+    one_stage = cfg.n_sub >= cfg.n_total
+    if one_stage:
         sub = d
     else:  # rows chosen on the host (_subsample_rows)
         sub = jax.tree_util.tree_map(lambda a: a[sub_rows], d)
-    starts = [] if extra_u is None else [extra_u]
-    if cfg.n_grid_starts:
-        u_grid, c_grid = _grid_starts(cfg, base, sub, grid_u, columns)
-        order = jnp.argsort(jnp.where(jnp.isfinite(c_grid), c_grid, jnp.inf))
-        starts.append(u_grid[order[: cfg.n_grid_starts]])
-    u0 = jnp.concatenate(starts, axis=0)
+    u0 = _start_points(cfg, base, sub, grid_u, extra_u, columns)
     # The starts run vectorised (vmap: one while-loop whose steps serve every start; each
     # runs until the slowest stops, their per-step overhead is shared). Measured against
     # lax.map (one start after another): N = 10³ 7.5 → 6.8 ms, 10⁴ 15.4 → 13.8, 10⁵ 45 → 39.
     # Starts on a subsample only need their basin: its optimum differs from the full data's
     # by sampling noise far above RTOL, so they stop at the looser START_RTOL.
-    one_stage = cfg.n_sub >= cfg.n_total
     keep_jtj = cfg.solver == "lm" and cfg.n_free > 0  # the LM descent holds JᵀJ (reused below)
     cfg_s = cfg if one_stage else dataclasses.replace(
         cfg, rtol=max(cfg.rtol, START_RTOL), atol=max(cfg.atol, START_ATOL))
     out_s = jax.vmap(lambda u: _solve(cfg_s, base, sub, u, with_jtj=one_stage and keep_jtj))(u0)
     u_s, res_s, steps_s = out_s[:3]
-    steps_all = jnp.sum(steps_s)
-    ok_s = jnp.all(jnp.isfinite(u_s), axis=1)
-    u_s = jnp.where(ok_s[:, None], u_s, u0)  # never hand on a NaN: fall back to the start
-    cost_s = jax.vmap(lambda u: _cost(loss, _model_from_u(cfg, base, u), sub))(u_s)
-    best = jnp.argmin(jnp.where(jnp.isfinite(cost_s), cost_s, jnp.inf))
-    u_b = u_s[best]
-    H_u = None
+    u_b, best, ok_b = _best_start(cfg, base, sub, u0, u_s)
     if not one_stage:
         if keep_jtj:
             u_f, res_f, steps_f, H_u = _solve(cfg, base, d, u_b, with_jtj=True)
         else:
-            u_f, res_f, steps_f = _solve(cfg, base, d, u_b)
+            (u_f, res_f, steps_f), H_u = _solve(cfg, base, d, u_b), None
         ok_f = jnp.all(jnp.isfinite(u_f))
         u_f = jnp.where(ok_f, u_f, u_b)
-    else:
-        u_f, res_f, steps_f = u_b, res_s[best], steps_s[best]
-        ok_f = ok_s[best]
-        if keep_jtj:
-            H_u = out_s[3][best]  # the starts ran on all data: the winner's JᵀJ is final
-        steps_s = jnp.zeros_like(steps_s)  # no separate start-finding stage
-    x = _u_to_x(cfg, u_f)
+        steps_start = steps_s[best]
+    else:  # the starts ran on all data: the winner is the result, its JᵀJ the final one
+        u_f, res_f, steps_f, ok_f = u_b, res_s[best], steps_s[best], ok_b
+        H_u = out_s[3][best] if keep_jtj else None
+        steps_start = jnp.zeros_like(steps_f)  # no separate start-finding stage
+    return _finish(cfg, base, d, u_f, ok_f, H_u, res_f, steps_f, steps_start,
+                   jnp.sum(steps_s))
 
+
+def _start_points(cfg: _Config, base: AbstractBRDF, sub: _Data, grid_u, extra_u, columns):
+    """The solver's starts (S, P): given ones (``extra_u``) and the best grid points."""
+    starts = [] if extra_u is None else [extra_u]
+    if cfg.n_grid_starts:
+        u_grid, c_grid = _grid_starts(cfg, base, sub, grid_u, columns)
+        order = jnp.argsort(jnp.where(jnp.isfinite(c_grid), c_grid, jnp.inf))
+        starts.append(u_grid[order[: cfg.n_grid_starts]])
+    return jnp.concatenate(starts, axis=0)
+
+
+def _best_start(cfg: _Config, base: AbstractBRDF, sub: _Data, u0, u_s):
+    """The best of the solved starts ``u_s`` (S, P) by cost (a NaN solve falls back to its
+    start): (u, its index, whether its solve was finite)."""
+    ok_s = jnp.all(jnp.isfinite(u_s), axis=1)
+    u_s = jnp.where(ok_s[:, None], u_s, u0)  # never hand on a NaN: fall back to the start
+    cost_s = jax.vmap(lambda u: _cost(LOSSES[cfg.loss], _model_from_u(cfg, base, u), sub))(u_s)
+    best = jnp.argmin(jnp.where(jnp.isfinite(cost_s), cost_s, jnp.inf))
+    return u_s[best], best, ok_s[best]
+
+
+def _finish(cfg: _Config, base: AbstractBRDF, d: _Data, u_f, ok_f, H_u, res_f, steps_f,
+            steps_start, steps_all) -> dict:
+    """The program's outputs at the solution ``u_f``: values, residuals, JᵀJ w.r.t. the
+    physical parameters (from the solver's ``H_u`` where usable), cost, lobe samples."""
+    loss = LOSSES[cfg.loss]
+    x = _u_to_x(cfg, u_f)
     model = _model_from_x(cfg, base, x)
     f = _model_values(model, d)
     r = _residual(loss, model, d)
+
     def h_direct():
         return _normal_equations(cfg, base, d, x, jnp.ones_like(x))[0]
 
@@ -191,7 +214,7 @@ def _program_body(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u, extra_u, c
     else:
         H = jnp.zeros((0, 0))
     return {
-        "u": u_f, "x": x, "result": res_f, "steps": steps_f, "steps_start": steps_s[best],
+        "u": u_f, "x": x, "result": res_f, "steps": steps_f, "steps_start": steps_start,
         "steps_starts_all": steps_all,  # every start's steps (diagnostics: benchmarks' floor)
         "f": f, "r": r, "H": H, "cost": 0.5 * jnp.sum(r * r),
         "lobe_samples": _lobe_sample_count(model, d),
@@ -273,23 +296,56 @@ def _program_geometry(cfg: _Config, base, d: _Data, grid_u, extra_u, wi, wo, sub
 
 
 @eqx.filter_jit
-def _program_many(cfg: _Config, base, shared, batched, grid_u, extra_u, chunk: int):
-    """The same program over a batch: ``lax.map`` over chunks of ``chunk`` vectorised fits."""
+def _program_many(cfg: _Config, base, shared, batched, grid_u, extra_u, chunk: int,
+                  lanes: int = 0):
+    """The same program over a batch.
 
+    One-stage problems (starts on all samples) with ``lanes`` > 0: every item's starts,
+    then all items' solves in one pool of ``lanes`` vectorised lanes (:func:`_solve_pool`),
+    then every item's best start and final quantities. Otherwise ``lax.map`` over chunks of
+    ``chunk`` vectorised fits of :func:`_program_body`.
+    """
     columns = None
     if cfg.shared_geometry and cfg.n_grid_starts and cfg.n_sub >= cfg.n_total:
         # The start grid's model columns depend on the geometry only: once for the batch.
         columns = _grid_columns(cfg, base, shared["g"], grid_u, batched["y"].shape[1:])
 
-    def one(item):
+    def item_data(item):
         g = shared["g"] if cfg.shared_geometry else item["g"]
         cos_i = shared["cos_i"] if cfg.shared_geometry else item["cos_i"]
-        d = _Data(g, item["y"], item["sigma"], cos_i, item["weight"], item["mask"])
-        return _program_body(cfg, base, d, grid_u, extra_u, columns, item.get("rows"))
+        return _Data(g, item["y"], item["sigma"], cos_i, item["weight"], item["mask"])
 
-    # batch_size=None: a plain scan, one fit after another (each stops at its own step
-    # count); chunk > 1 vectorises chunks (faster per fit on wide hardware, slower to compile).
-    return jax.lax.map(one, batched, batch_size=None if chunk <= 1 else chunk)
+    if lanes <= 0 or cfg.n_sub < cfg.n_total:
+        def one(item):
+            return _program_body(cfg, base, item_data(item), grid_u, extra_u, columns,
+                                 item.get("rows"))
+
+        # batch_size=None: a plain scan, one fit after another (each stops at its own step
+        # count); chunk > 1 vectorises chunks (faster per fit on wide hardware).
+        return jax.lax.map(one, batched, batch_size=None if chunk <= 1 else chunk)
+
+    b = batched["y"].shape[0]
+    u0 = jax.lax.map(lambda item: _start_points(cfg, base, item_data(item), grid_u, extra_u,
+                                                columns), batched, batch_size=lanes)
+    n_st, p = u0.shape[1:]
+    pool = _Data(shared["g"] if cfg.shared_geometry else batched["g"], batched["y"],
+                 batched["sigma"], shared["cos_i"] if cfg.shared_geometry else batched["cos_i"],
+                 batched["weight"], batched["mask"])
+    u, res, steps, jtj = _solve_pool(cfg, base, pool, u0.reshape(b * n_st, p), lanes,
+                                     per_item_geometry=not cfg.shared_geometry, group=n_st)
+    keep_jtj = cfg.solver == "lm" and cfg.n_free > 0
+
+    def finish(a):
+        item, u0_i, u_i, res_i, steps_i, jtj_i = a
+        d = item_data(item)
+        u_b, best, ok_b = _best_start(cfg, base, d, u0_i, u_i)
+        return _finish(cfg, base, d, u_b, ok_b, jtj_i[best] if keep_jtj else None,
+                       res_i[best], steps_i[best], jnp.zeros_like(steps_i[best]),
+                       jnp.sum(steps_i))
+
+    sols = (u.reshape(b, n_st, p), res.reshape(b, n_st), steps.reshape(b, n_st),
+            jtj.reshape(b, n_st, p, p))
+    return jax.lax.map(finish, (batched, u0) + sols, batch_size=lanes)
 
 
 # --- preparing a problem (boundary: validation and clear errors) ---------------------------
@@ -871,6 +927,7 @@ def fit_many(
     values: np.ndarray | None = None,
     sigma: np.ndarray | None = None,
     chunk_size: int = CHUNK_SIZE,
+    lanes: int = POOL_LANES,
     **options,
 ) -> list[FitResult]:
     """Fit one model to many measurements at once: one compiled program, not a Python loop.
@@ -880,10 +937,21 @@ def fit_many(
     (B, N, C) — the per-texel case — with optional ``sigma`` of the same shape.
     ``options`` are those of :func:`fit` (except ``per_channel``); ``starts`` defaults to
     ``BATCH_STARTS`` (1: the best point of the start grid) rather than fit's 4, for
-    throughput — pass ``starts=4`` for fit's behaviour. Fits run through ``lax.map`` in
-    vectorised chunks of ``chunk_size``. Returns one FitResult per item, in
-    order; ``wall_time_s`` of each is the batch's time divided by its size.
+    throughput — pass ``starts=4`` for fit's behaviour.
+
+    Items whose starts run on all their samples (at most ``subsample`` values, the
+    per-texel case) are solved in a pool of ``lanes`` vectorised solves: a lane that
+    finishes takes the next waiting solve, so the batch costs about its total number of
+    steps / ``lanes`` vectorised steps and a hard item holds up no other. Larger items (or
+    ``lanes=0``) run one after another through ``lax.map``, in vectorised chunks of
+    ``chunk_size``. Returns one FitResult per item, in order; ``wall_time_s`` of each is
+    the batch's time divided by its size.
     """
+    if isinstance(lanes, bool) or not isinstance(lanes, (int, np.integer)) or lanes < 0:
+        raise ValueError(f"lanes must be a whole number ≥ 0, got {lanes!r}")
+    if (isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer))
+            or chunk_size < 1):
+        raise ValueError(f"chunk_size must be a whole number ≥ 1, got {chunk_size!r}")
     if options.get("per_channel"):
         raise ValueError("fit_many does not take per_channel=True; split channels first")
     options.pop("per_channel", None)
@@ -902,7 +970,7 @@ def fit_many(
                 f"measurement's geometry, got {np.shape(values)}"
             )
         sig = None if sigma is None else np.broadcast_to(np.asarray(sigma, float), vals.shape)
-        return _fit_batch(m, vals, sig, model, True, chunk_size, options)
+        return _fit_batch(m, vals, sig, model, True, chunk_size, lanes, options)
     ms = list(measurements)
     if not ms:
         return []
@@ -923,13 +991,15 @@ def fit_many(
         vals = np.stack([g.values for g in group])
         sig = None if first.sigma is None else np.stack([g.sigma for g in group])
         masks = np.stack([g.mask for g in group])
-        res = _fit_batch(group, vals, sig, model, same_geo, chunk_size, options, masks=masks)
+        res = _fit_batch(group, vals, sig, model, same_geo, chunk_size, lanes, options,
+                         masks=masks)
         for i, r in zip(idx, res, strict=True):
             out[i] = r
     return out  # type: ignore[return-value]
 
 
-def _fit_batch(ms, vals, sig, model, shared, chunk, options, masks=None) -> list[FitResult]:
+def _fit_batch(ms, vals, sig, model, shared, chunk, lanes, options,
+               masks=None) -> list[FitResult]:
     t0 = time.perf_counter()
     first = ms if isinstance(ms, Measurement) else ms[0]
     b = vals.shape[0]
@@ -988,7 +1058,7 @@ def _fit_batch(ms, vals, sig, model, shared, chunk, options, masks=None) -> list
         batched["g"] = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *geos)
         batched["cos_i"] = jnp.stack([jnp.asarray(m.wi[:, 2]) for m in ms])
     out = _program_many(cfg, prob.base, shared_d, batched, prob.grid_u, prob.extra_u,
-                        int(max(1, min(chunk, b))))
+                        int(max(1, min(chunk, b))), int(min(lanes, b)))
     out = jax.tree_util.tree_map(np.asarray, out)
     wall = (time.perf_counter() - t0) / b
     if shared:

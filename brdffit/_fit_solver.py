@@ -264,3 +264,108 @@ def _solve(cfg: _Config, base: AbstractBRDF, d: _Data, u0: Array, with_jtj: bool
     if with_jtj:
         return (*out, sol.state.descent_state.jtj)
     return out
+
+
+# --- many independent solves: a pool of vectorised lanes ------------------------------------
+def _solve_pool(cfg: _Config, base: AbstractBRDF, batch: _Data, u0: Array, lanes: int,
+                per_item_geometry: bool, group: int = 1):
+    """Independent solves of B problems from ``u0`` (B, P), ``lanes`` of them at a time.
+
+    ``batch``: the data with a leading item axis on y, σ, weight, mask (and on the
+    geometry and cos θi when ``per_item_geometry``); problem q fits item q // ``group``
+    (``group`` starts per item). Returns, per problem, what :func:`_solve`
+    returns with ``with_jtj`` (u, result code, steps, JᵀJ; JᵀJ zero for solvers other than
+    LM).
+
+    A ``vmap`` of whole solves runs every lane until the slowest one stops; here one
+    while-loop steps all lanes together (optimistix's own ``init``/``step``/``terminate`` of
+    the solver, vmapped over lanes, exactly as its ``iterative_solve`` calls them for one
+    problem), and a lane whose solve has stopped writes its result out and takes the next
+    waiting problem (its solver state re-initialised, which evaluates nothing). Lanes stay
+    busy, so the batch costs about (Σ steps)/lanes vectorised steps, not B/lanes × the
+    slowest's, and one hard problem holds up only its own lane.
+    """
+    b, p = u0.shape
+    k = max(1, min(lanes, b))
+    loss = LOSSES[cfg.loss]
+    tags = frozenset()
+    options: dict = {}
+
+    def lane_data(idx):
+        item = idx // group
+        take = lambda a: jnp.take(a, item, axis=0, mode="clip")  # noqa: E731
+        if per_item_geometry:
+            return _Data(jax.tree_util.tree_map(take, batch.g), take(batch.y),
+                         take(batch.sigma), take(batch.cos_i), take(batch.weight),
+                         take(batch.mask))
+        return _Data(batch.g, take(batch.y), take(batch.sigma), batch.cos_i,
+                     take(batch.weight), take(batch.mask))
+
+    def fn(u, d):
+        return jax.checkpoint(
+            lambda u: _residual(loss, _model_from_u(cfg, base, u), d).reshape(-1))(u), None
+
+    n_res = batch.y.shape[1] * batch.y.shape[2]
+    f_struct = jax.ShapeDtypeStruct((n_res,), u0.dtype)
+
+    def init_lane(d, u):
+        return _make_solver(cfg, base, d).init(fn, u, d, options, f_struct, None, tags)
+
+    def step_lane(d, u, state):
+        solver = _make_solver(cfg, base, d)
+        u_new, state_new, _ = solver.step(fn, u, d, options, state, tags)
+        term, res = solver.terminate(fn, u, d, options, state_new, tags)
+        res = optx.RESULTS.where(jnp.all(jnp.isfinite(u)), res, optx.RESULTS.nonfinite)
+        return u_new, state_new, term, res
+
+    def jtj_of(state):
+        if cfg.solver == "lm":
+            return state.descent_state.jtj
+        return jnp.zeros((p, p), u0.dtype)
+
+    geo_axis = 0 if per_item_geometry else None  # a shared geometry has no lane axis
+    d_axes = _Data(geo_axis, 0, 0, geo_axis, 0, 0)
+    # filter_vmap: the solver state also holds non-array parts (the linearisation's jaxpr)
+    init_lanes = eqx.filter_vmap(init_lane, in_axes=(d_axes, 0))
+    step_lanes = eqx.filter_vmap(step_lane, in_axes=(d_axes, 0, eqx.if_array(0)))
+    idx0 = jnp.arange(k)
+    state0 = init_lanes(lane_data(idx0), u0[:k])
+    dyn0, static = eqx.partition(state0, eqx.is_array)
+    code = lambda r: jnp.asarray(r._value, dtype=jnp.int32)  # noqa: E731
+    carry0 = (idx0, u0[:k], dyn0, jnp.zeros(k, jnp.int32), jnp.array(k),
+              jnp.zeros_like(u0), jnp.zeros(b, jnp.int32), jnp.zeros(b, jnp.int32),
+              jnp.zeros((b, p, p), u0.dtype))
+
+    def cond(carry):
+        return jnp.any(carry[0] < b)
+
+    def body(carry):
+        idx, u, dyn, steps, nxt, out_u, out_res, out_steps, out_jtj = carry
+        d = lane_data(idx)
+        state = eqx.combine(dyn, static)
+        u_new, state_new, term, res = step_lanes(d, u, state)
+        steps = steps + 1
+        active = idx < b
+        ok = code(res) == code(optx.RESULTS.successful)
+        done = active & (term | ~ok | (steps >= cfg.max_steps))
+        res = jnp.where(ok & ~term, code(optx.RESULTS.nonlinear_max_steps_reached), code(res))
+        to = jnp.where(done, idx, b)  # finished lanes write their item; others write nothing
+        out_u = out_u.at[to].set(u_new, mode="drop")
+        out_res = out_res.at[to].set(res, mode="drop")
+        out_steps = out_steps.at[to].set(steps, mode="drop")
+        out_jtj = out_jtj.at[to].set(jtj_of(state_new), mode="drop")
+        # Finished lanes take the next waiting items (none left: the lane idles at b).
+        new_idx = jnp.where(done, nxt + jnp.cumsum(done) - 1, idx)
+        new_idx = jnp.where(done & (new_idx >= b), b, new_idx)
+        nxt = nxt + jnp.sum(done)
+        u_fill = jnp.take(u0, new_idx, axis=0, mode="clip")
+        fill = init_lanes(lane_data(new_idx), u_fill)
+        pick = lambda new, old: jnp.where(  # noqa: E731
+            done.reshape((k,) + (1,) * (jnp.ndim(old) - 1)), new, old)
+        dyn_new = jax.tree_util.tree_map(pick, eqx.partition(fill, eqx.is_array)[0],
+                                         eqx.partition(state_new, eqx.is_array)[0])
+        return (new_idx, pick(u_fill, u_new), dyn_new, jnp.where(done, 0, steps), nxt, out_u,
+                out_res, out_steps, out_jtj)
+
+    out = jax.lax.while_loop(cond, body, carry0)
+    return out[5], out[6], out[7], out[8]

@@ -1,0 +1,92 @@
+"""fit_many's pool of solver lanes against one solve after another (issue 8).
+
+The pool steps ``lanes`` solves together and refills a lane as soon as its solve stops, so
+it must give every item what the plain ``lax.map`` path gives (same starts, same solver
+steps, up to rounding): with fewer lanes than items (refills), several starts per item (the best
+start picked per item), per-item geometry, and an item the solver cannot fit.
+"""
+
+import numpy as np
+import pytest
+
+import brdffit
+
+N = 200
+
+
+def _pairs(seed: int, n: int = N) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` random (ωi, ωo) pairs, uniform over the hemisphere up to ~80°."""
+    rng = np.random.default_rng(seed)
+
+    def one():
+        v = rng.standard_normal((n, 3))
+        v[:, 2] = np.abs(v[:, 2]) + 0.2
+        return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+    return one(), one()
+
+
+def _batch(b: int, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    wi, wo = _pairs(3)
+    vals = []
+    for _ in range(b):
+        truth = brdffit.make_model("cook-torrance", kd=rng.uniform(0.1, 0.6),
+                                   ks=rng.uniform(0.2, 1.0), m=rng.uniform(0.12, 0.45),
+                                   eta=rng.uniform(1.3, 2.0))
+        f = np.asarray(truth(wi, wo))
+        vals.append(f * (1.0 + 0.02 * rng.standard_normal(f.shape)))
+    base = brdffit.Measurement(wi=wi, wo=wo, values=vals[0][:, None])
+    return base, np.stack(vals)[..., None]
+
+
+def _same(a, b):
+    """The same solve, up to rounding: vectorised and scalar code may differ in the last
+    bits, which near the tolerance can shift the stopping step by one."""
+    assert a.converged == b.converged, (a.message, b.message)
+    assert abs(a.n_steps - b.n_steps) <= 1, (a.message, b.message)
+    for k in a.params:
+        np.testing.assert_allclose(a.params[k], b.params[k], rtol=1e-7, atol=1e-10)
+        np.testing.assert_allclose(a.stderr[k], b.stderr[k], rtol=1e-4)
+    np.testing.assert_allclose(a.cost, b.cost, rtol=1e-9)
+
+
+@pytest.mark.parametrize("starts,lanes", [(1, 3), (2, 4)])
+def test_pool_equals_one_solve_after_another(starts, lanes):
+    base, vals = _batch(7)
+    vals[4] = np.where(np.arange(N)[:, None] % 2 == 0, 1e3, 1e-3)  # unfittable item
+    pooled = brdffit.fit_many(base, "cook-torrance", values=vals, loss="relative",
+                              starts=starts, lanes=lanes)
+    plain = brdffit.fit_many(base, "cook-torrance", values=vals, loss="relative",
+                             starts=starts, lanes=0)
+    assert len(pooled) == len(plain) == 7
+    for a, b in zip(pooled, plain, strict=True):
+        _same(a, b)
+    assert sum(r.converged for r in pooled) >= 6
+    assert pooled[0].model(base.wi[:3], base.wo[:3]).shape[0] == 3  # the model is built
+
+
+def test_pool_with_per_item_geometry_and_a_step_limit():
+    rng = np.random.default_rng(1)
+    truth = brdffit.make_model("cook-torrance", kd=0.3, ks=0.5, m=0.25, eta=1.5)
+    ms = []
+    for s in range(5):
+        wi, wo = _pairs(10 + s)
+        f = np.asarray(truth(wi, wo))
+        ms.append(brdffit.Measurement(wi=wi, wo=wo,
+                                      values=(f * (1 + 0.02 * rng.standard_normal(N)))[:, None]))
+    # a step limit every solve hits: each lane stops at it and reports it
+    pooled = brdffit.fit_many(ms, "cook-torrance", loss="relative", lanes=2, max_steps=3)
+    plain = brdffit.fit_many(ms, "cook-torrance", loss="relative", lanes=0, max_steps=3)
+    for a, b in zip(pooled, plain, strict=True):
+        _same(a, b)
+        assert a.n_steps == 3 and not a.converged
+        assert "maximum number of steps was reached" in a.message
+
+
+def test_fit_many_rejects_bad_lanes():
+    base, vals = _batch(2)
+    with pytest.raises(ValueError, match="lanes must be"):
+        brdffit.fit_many(base, "cook-torrance", values=vals, lanes=-1)
+    with pytest.raises(ValueError, match="chunk_size must be"):
+        brdffit.fit_many(base, "cook-torrance", values=vals, chunk_size=0)
