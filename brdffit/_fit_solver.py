@@ -29,6 +29,7 @@ from ._models import AbstractBRDF
 TRUST_HIGH_CUTOFF = 0.5  # grow the LM trust region when ratio > this (optimistix: 0.99)
 NULL_STEP_RTOL = 1e-13  # a step changing the cost by less (relative) is a null step
 NORMAL_BLOCK = 65536  # rows per block of the streamed JᵀJ (MERL: 67 ms; 4k–32k rows: 80–110)
+TAIL_NARROWING = 16  # the solver pool's last phase runs on 1/16 of its lanes (_solve_pool)
 NORMAL_RIDGE = 1e-13  # relative ridge keeping JᵀJ + λI positive definite (rank-deficient J)
 
 
@@ -336,9 +337,6 @@ def _solve_pool(cfg: _Config, base: AbstractBRDF, batch: _Data, u0: Array, lanes
               jnp.zeros_like(u0), jnp.zeros(b, jnp.int32), jnp.zeros(b, jnp.int32),
               jnp.zeros((b, p, p), u0.dtype))
 
-    def cond(carry):
-        return jnp.any(carry[0] < b)
-
     def body(carry):
         idx, u, dyn, steps, nxt, out_u, out_res, out_steps, out_jtj = carry
         d = lane_data(idx)
@@ -361,11 +359,30 @@ def _solve_pool(cfg: _Config, base: AbstractBRDF, batch: _Data, u0: Array, lanes
         u_fill = jnp.take(u0, new_idx, axis=0, mode="clip")
         fill = init_lanes(lane_data(new_idx), u_fill)
         pick = lambda new, old: jnp.where(  # noqa: E731
-            done.reshape((k,) + (1,) * (jnp.ndim(old) - 1)), new, old)
+            done.reshape(done.shape + (1,) * (jnp.ndim(old) - 1)), new, old)
         dyn_new = jax.tree_util.tree_map(pick, eqx.partition(fill, eqx.is_array)[0],
                                          eqx.partition(state_new, eqx.is_array)[0])
         return (new_idx, pick(u_fill, u_new), dyn_new, jnp.where(done, 0, steps), nxt, out_u,
                 out_res, out_steps, out_jtj)
 
-    out = jax.lax.while_loop(cond, body, carry0)
-    return out[5], out[6], out[7], out[8]
+    # Phases of narrowing width: once no solve waits and at most the next width's lanes
+    # still run, the running ones move to fewer lanes (a long last solve — a hard item
+    # running to max_steps — then costs a narrow step, not a full-width one).
+    widths = [k] + ([max(1, k // TAIL_NARROWING)] if k > TAIL_NARROWING else [])
+    carry = carry0
+    for i in range(len(widths)):
+        last = i == len(widths) - 1
+        nxt_w = 0 if last else widths[i + 1]
+
+        def cond(c, nxt_w=nxt_w):
+            active = c[0] < b
+            handover = (c[4] >= b) & (jnp.sum(active) <= nxt_w)
+            return jnp.any(active) & ~handover
+
+        carry = jax.lax.while_loop(cond, body, carry)
+        if not last:
+            keep = jnp.argsort(carry[0] >= b)[:nxt_w]  # running lanes first (stable sort)
+            carry = (carry[0][keep], carry[1][keep],
+                     jax.tree_util.tree_map(lambda a, keep=keep: a[keep], carry[2]),
+                     carry[3][keep]) + carry[4:]
+    return carry[5], carry[6], carry[7], carry[8]

@@ -51,8 +51,13 @@ def _same(a, b):
     np.testing.assert_allclose(a.cost, b.cost, rtol=1e-9)
 
 
-@pytest.mark.parametrize("starts,lanes", [(1, 3), (2, 4)])
-def test_pool_equals_one_solve_after_another(starts, lanes):
+@pytest.mark.parametrize("starts,lanes,narrowing", [(1, 3, 16), (2, 4, 2)])
+def test_pool_equals_one_solve_after_another(starts, lanes, narrowing, monkeypatch):
+    # narrowing 2: the pool's tail phase runs on 2 of the 4 lanes (the default 16 would
+    # not narrow so few lanes)
+    import brdffit._fit_solver as S  # noqa: N812
+
+    monkeypatch.setattr(S, "TAIL_NARROWING", narrowing)
     base, vals = _batch(7)
     vals[4] = np.where(np.arange(N)[:, None] % 2 == 0, 1e3, 1e-3)  # unfittable item
     pooled = brdffit.fit_many(base, "cook-torrance", values=vals, loss="relative",
