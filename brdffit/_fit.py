@@ -93,7 +93,10 @@ from ._result import ComparisonResult, Deferred, FitResult
 # --- solver configuration (named once) ----------------------------------------------------
 SOLVERS = ("lm", "gauss-newton", "dogleg")
 RTOL = 1e-8  # relative tolerance on parameter and residual changes (Cauchy test)
-ATOL = 1e-10  # absolute tolerance of the same test
+ATOL = 1e-8  # absolute tolerance of the same test: the unconstrained parameters u are O(1)
+# and dimensionless, so a floor equal to RTOL (not 1e-10) keeps a parameter near u = 0 (kd =
+# 0.5 is u = 0) from needing one more step than the others; measured on 24 Cook–Torrance
+# fits of 10³ samples: 9.1 → 8.3 steps, parameters changed by ≤ 2e-10 (relative)
 MAX_STEPS = 256  # solver steps per solve (rejected steps included)
 REUSE_MIN_SLOPE = 1e-6  # |dx/du| below this (relative): recompute the final Jacobian
 START_RTOL = 1e-5  # tolerance of the start solves on a subsample (see _program_body)
