@@ -82,7 +82,15 @@ from ._fit_problem import (
 )
 from ._fit_solver import _normal_equations, _solve, _solve_pool
 from ._fit_solver import _NormalEquations as _NormalEquations  # re-exported (benchmarks)
-from ._fit_start import _grid_columns, _grid_starts, _grid_values, _subsample_rows
+from ._fit_start import (
+    _exact_quadratic,
+    _grid_columns,
+    _grid_features,
+    _grid_starts,
+    _grid_starts_shared,
+    _grid_values,
+    _subsample_rows,
+)
 from ._geometry import Geometry, geometry, reflect, spherical_to_direction
 from ._losses import LOSSES, Loss, get_loss
 from ._measurement import Measurement
@@ -170,11 +178,16 @@ def _program_body(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u, extra_u, c
                    jnp.sum(steps_s))
 
 
-def _start_points(cfg: _Config, base: AbstractBRDF, sub: _Data, grid_u, extra_u, columns):
-    """The solver's starts (S, P): given ones (``extra_u``) and the best grid points."""
+def _start_points(cfg: _Config, base: AbstractBRDF, sub: _Data, grid_u, extra_u, columns,
+                  feats=None):
+    """The solver's starts (S, P): given ones (``extra_u``) and the best grid points
+    (``feats``: the shared grid's products, :func:`_grid_starts_shared`)."""
     starts = [] if extra_u is None else [extra_u]
     if cfg.n_grid_starts:
-        u_grid, c_grid = _grid_starts(cfg, base, sub, grid_u, columns)
+        if feats is not None:
+            u_grid, c_grid = _grid_starts_shared(cfg, sub, grid_u, feats)
+        else:
+            u_grid, c_grid = _grid_starts(cfg, base, sub, grid_u, columns)
         order = jnp.argsort(jnp.where(jnp.isfinite(c_grid), c_grid, jnp.inf))
         starts.append(u_grid[order[: cfg.n_grid_starts]])
     return jnp.concatenate(starts, axis=0)
@@ -328,8 +341,12 @@ def _program_many(cfg: _Config, base, shared, batched, grid_u, extra_u, chunk: i
         return jax.lax.map(one, batched, batch_size=None if chunk <= 1 else chunk)
 
     b = batched["y"].shape[0]
+    # Shared geometry and a loss the grid's linear problem matches: its normal equations by
+    # matrix products (measured, 1 024 items × 10³ samples, 49 points: the whole batch program
+    # 623 → 456 ms).
+    feats = _grid_features(columns) if columns is not None and _exact_quadratic(cfg) else None
     u0 = jax.lax.map(lambda item: _start_points(cfg, base, item_data(item), grid_u, extra_u,
-                                                columns), batched, batch_size=lanes)
+                                                columns, feats), batched, batch_size=lanes)
     n_st, p = u0.shape[1:]
     pool = _Data(shared["g"] if cfg.shared_geometry else batched["g"], batched["y"],
                  batched["sigma"], shared["cos_i"] if cfg.shared_geometry else batched["cos_i"],

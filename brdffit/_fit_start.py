@@ -65,6 +65,22 @@ def _grid_columns(cfg: _Config, base: AbstractBRDF, g: Geometry, grid_u: Array, 
     return jax.vmap(one)(grid_u)
 
 
+def _exact_quadratic(cfg: _Config) -> bool:
+    """Whether the start grid's linear problem is the loss itself (see _grid_starts)."""
+    amp = [s for s in cfg.slots if s.amplitude]
+    return LOSSES[cfg.loss].affine and (cfg.n_channels == 1 or all(s.channelled for s in amp))
+
+
+def _grid_weights(cfg: _Config, d: _Data) -> Array:
+    """Local weight of each value (C, N): |∂r/∂f_model| at f_model = f_meas (1/σ for chi2,
+    1/f for relative/log, cos θi for ngan, …), so the linear problem approximates the loss;
+    0 where a value is not fitted."""
+    loss = LOSSES[cfg.loss]
+    _, wl = jax.jvp(lambda f: loss.residual(f, d.y, d.sigma, d.cos_i[:, None], d.weight),
+                    (d.y,), (jnp.ones_like(d.y),))
+    return jnp.where(d.mask & jnp.isfinite(wl), jnp.abs(wl), 0.0).T
+
+
 def _grid_starts(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u: Array, columns=None):
     """For every grid point of the shape parameters: best amplitudes → (u (G, P), cost (G,)).
 
@@ -77,78 +93,116 @@ def _grid_starts(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u: Array, colu
     ``columns``: :func:`_grid_columns` of ``d``'s geometry, when already computed.
     """
     loss = LOSSES[cfg.loss]
-    amp = [s for s in cfg.slots if s.amplitude]
-    n_amp = len(amp)
     if columns is None:
         columns = _grid_columns(cfg, base, d.g, grid_u, d.y.shape)
-    f0_all, B_all = columns
-    c = cfg.n_channels
-    # Local weight of each value: |∂r/∂f_model| at f_model = f_meas (1/σ for chi2, 1/f for
-    # relative/log, cos θi for ngan, …), so the linear problem approximates the loss.
-    ones = jnp.ones_like(d.y)
-    _, wl = jax.jvp(
-        lambda f: loss.residual(f, d.y, d.sigma, d.cos_i[:, None], d.weight), (d.y,), (ones,)
-    )
-    wl = jnp.where(d.mask & jnp.isfinite(wl), jnp.abs(wl), 0.0).T  # (C, N)
+    wl = _grid_weights(cfg, d)  # (C, N)
     y = d.y.T
-    exact_quadratic = loss.affine and (c == 1 or all(s.channelled for s in amp))
+    exact = _exact_quadratic(cfg)
+
+    def res_cost(f):  # f (C, N): the loss's cost, exactly
+        r = jnp.where(d.mask, loss.residual(f.T, d.y, d.sigma, d.cos_i[:, None], d.weight),
+                      0.0)
+        return 0.5 * jnp.sum(r * r)
+
+    def one(us, f0, B0):  # f0 (C, N), B0 (C, A, N)
+        t = wl * (y - f0)  # (C, N)
+        B = B0 * wl[:, None]  # (C, A, N)
+        M = jnp.sum(B[:, :, None] * B[:, None, :], axis=-1)  # (C, A, A)
+        v = jnp.sum(B * t[:, None], axis=-1)  # (C, A)
+        return _grid_amplitudes(cfg, us, M, v, jnp.sum(t * t),
+                                None if exact else (lambda x: res_cost(f0 + jnp.einsum(
+                                    "ca,can->cn", x, B0))))
+
+    return jax.vmap(one)(grid_u, *columns)
+
+
+def _grid_features(columns) -> dict:
+    """Products of the shared start-grid columns for :func:`_grid_starts_shared` (computed
+    once for a batch sharing one geometry)."""
+    f0, B0 = columns  # (G, C, N), (G, C, A, N)
+    return {"BB": B0[:, :, :, None] * B0[:, :, None, :], "B": B0, "Bf0": B0 * f0[:, :, None],
+            "f0": f0, "f0f0": f0 * f0}
+
+
+def _grid_starts_shared(cfg: _Config, d: _Data, grid_u: Array, feats: dict):
+    """:func:`_grid_starts` for one item of a batch sharing one geometry, for a loss where
+    the linear problem is exact (:func:`_exact_quadratic`): (u (G, P), cost (G,)).
+
+    The normal equations at every grid point are weighted sums over the samples of products
+    of the shared columns (``feats``, :func:`_grid_features`) with the item's weights
+    W = w²,
+
+        M = Σ_n B_a B_b W,  v = Σ_n B_a W y − Σ_n B_a f0 W,
+        tᵀt = Σ_n W y² − 2 Σ_n f0 W y + Σ_n f0² W,
+
+    matrix-vector products that become matrix products when items are vectorised (fit_many
+    maps this over chunks of items), instead of a pass over the samples per point.
+    """
+    wl = _grid_weights(cfg, d)  # (C, N)
+    W = wl * wl
+    y = d.y.T
+    Wy = W * y
+    M = jnp.einsum("gcabn,cn->gcab", feats["BB"], W)
+    v = jnp.einsum("gcan,cn->gca", feats["B"], Wy) - jnp.einsum("gcan,cn->gca", feats["Bf0"], W)
+    tt = (jnp.sum(Wy * y) - 2.0 * jnp.einsum("gcn,cn->g", feats["f0"], Wy)
+          + jnp.einsum("gcn,cn->g", feats["f0f0"], W))
+    return jax.vmap(lambda us, M, v, tt: _grid_amplitudes(cfg, us, M, v, tt))(grid_u, M, v, tt)
+
+
+def _grid_amplitudes(cfg: _Config, us: Array, M: Array, v: Array, tt: Array, cost_of=None):
+    """The start at one grid point ``us`` (shape parameters, unconstrained) from its linear
+    problem's normal equations M (C, A, A), v (C, A) and tᵀt: (u (P,), cost).
+
+    The amplitudes are the best over every active set, clipped to their range; the cost is
+    ½ (aᵀMa − 2vᵀa + tᵀt), or ``cost_of(a)`` (a (C, A) physical amplitudes) where the
+    linear problem only approximates the loss."""
+    amp = [s for s in cfg.slots if s.amplitude]
+    n_amp = len(amp)
+    c = cfg.n_channels
     lo = jnp.array([[_amp_lo(s.param)] for s in amp]).reshape(n_amp)
     hi = jnp.array([[_amp_hi(s.param)] for s in amp]).reshape(n_amp)
     # All subsets of amplitudes allowed to move off their lower bound (active sets).
     subsets = jnp.array(list(itertools.product([False, True], repeat=n_amp)), dtype=bool)
+    if n_amp:
+        ridge = RIDGE * jnp.trace(M, axis1=1, axis2=2)[:, None, None] + 1e-300
+        eye = jnp.eye(n_amp)
 
-    def res_of_f(f):  # f (C, N)
-        r = loss.residual(f.T, d.y, d.sigma, d.cos_i[:, None], d.weight)
-        return jnp.where(d.mask, r, 0.0)
+        def solve_subset(sub):
+            outer = sub[:, None] & sub[None, :]
+            Ms = jnp.where(outer, M, 0.0) + eye * (ridge + jnp.where(sub, 0.0, 1.0))
+            vs = jnp.where(sub, v, 0.0)
+            a = spd_solve(Ms, vs)
+            a = jnp.where(jnp.isfinite(a), a, lo)
+            a = jnp.clip(jnp.where(sub, a, lo), lo, hi)
+            obj = jnp.einsum("ca,cab,cb->c", a, M, a) - 2.0 * jnp.einsum("ca,ca->c", v, a)
+            return a, obj
 
-    def one(us, f0, B0):  # f0 (C, N), B0 (C, A, N)
-        t = wl * (y - f0)  # (C, N)
-        tt = jnp.sum(t * t)
-        if n_amp:
-            B = B0 * wl[:, None]  # (C, A, N)
-            M = jnp.sum(B[:, :, None] * B[:, None, :], axis=-1)  # (C, A, A)
-            v = jnp.sum(B * t[:, None], axis=-1)  # (C, A)
-            ridge = RIDGE * jnp.trace(M, axis1=1, axis2=2)[:, None, None] + 1e-300
-            eye = jnp.eye(n_amp)
-
-            def solve_subset(sub):
-                outer = sub[:, None] & sub[None, :]
-                Ms = jnp.where(outer, M, 0.0) + eye * (ridge + jnp.where(sub, 0.0, 1.0))
-                vs = jnp.where(sub, v, 0.0)
-                a = spd_solve(Ms, vs)
-                a = jnp.where(jnp.isfinite(a), a, lo)
-                a = jnp.clip(jnp.where(sub, a, lo), lo, hi)
-                obj = jnp.einsum("ca,cab,cb->c", a, M, a) - 2.0 * jnp.einsum("ca,ca->c", v, a)
-                return a, obj
-
-            a_all, obj_all = jax.vmap(solve_subset)(subsets)  # (S, C, A), (S, C)
-            best = jnp.argmin(jnp.where(jnp.isfinite(obj_all), obj_all, jnp.inf), axis=0)
-            a = a_all[best, jnp.arange(c)]  # (C, A)
-            obj = jnp.sum(obj_all[best, jnp.arange(c)])
+        a_all, obj_all = jax.vmap(solve_subset)(subsets)  # (S, C, A), (S, C)
+        best = jnp.argmin(jnp.where(jnp.isfinite(obj_all), obj_all, jnp.inf), axis=0)
+        a = a_all[best, jnp.arange(c)]  # (C, A)
+        obj = jnp.sum(obj_all[best, jnp.arange(c)])
+    else:
+        a = jnp.zeros((c, 0), tt.dtype)
+        obj = jnp.zeros((), tt.dtype)
+    parts = []
+    k = 0
+    for s in cfg.slots:
+        if s.amplitude:
+            j = amp.index(s)
+            x = a[:, j] if s.channelled else a[:1, j]
+            parts.append(s.param.to_unconstrained(x))
         else:
-            obj = jnp.zeros((), tt.dtype)
-        parts = []
-        k = 0
-        for s in cfg.slots:
-            if s.amplitude:
-                j = amp.index(s)
-                x = a[:, j] if s.channelled else a[:1, j]
-                parts.append(s.param.to_unconstrained(x))
-            else:
-                parts.append(jnp.full((s.size,), us[k]))
-                k += 1
-        u = jnp.concatenate(parts) if parts else jnp.zeros(0)
-        if exact_quadratic:
-            return u, 0.5 * (obj + tt)
-        # The model at the start, exactly (linear in the amplitudes as they enter u).
-        f = f0
-        for j, s in enumerate(amp):
-            x = s.param.to_physical(u[s.start : s.start + s.size])
-            f = f + (x if s.channelled else x[:1])[:, None] * B0[:, j]
-        r = res_of_f(f)
-        return u, 0.5 * jnp.sum(r * r)
-
-    return jax.vmap(one)(grid_u, f0_all, B_all)
+            parts.append(jnp.full((s.size,), us[k]))
+            k += 1
+    u = jnp.concatenate(parts) if parts else jnp.zeros(0)
+    if cost_of is None:
+        return u, 0.5 * (obj + tt)
+    # The model at the start, exactly (linear in the amplitudes as they enter u).
+    xs = []
+    for s in amp:
+        x = s.param.to_physical(u[s.start : s.start + s.size])
+        xs.append(jnp.broadcast_to(x if s.channelled else x[:1], (c,)))
+    return u, cost_of(jnp.stack(xs, axis=1) if xs else jnp.zeros((c, 0), u.dtype))
 
 
 def _amp_lo(p: Param) -> float:

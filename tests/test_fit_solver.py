@@ -116,3 +116,18 @@ def test_grid_start_costs_are_the_costs_at_the_grid_starts(channels, loss):
     exact = np.array([float(F._cost(lossf, F._model_from_u(cfg, base, u), d)) for u in u_grid])
     np.testing.assert_allclose(np.asarray(c_grid), exact, rtol=1e-9)
     assert np.min(exact) < np.max(exact)  # the grid points differ
+
+
+@pytest.mark.parametrize("channels,loss", [(1, "relative"), (3, "chi2")])
+def test_shared_grid_by_matrix_products_equals_the_grid(channels, loss):
+    """fit_many's start grid from products of the shared columns is the per-item grid."""
+    import brdffit._fit_start as ST  # noqa: N812
+
+    prob = _problem(channels, loss)
+    cfg, base, d = prob.cfg, prob.base, prob.data
+    assert ST._exact_quadratic(cfg)
+    columns = ST._grid_columns(cfg, base, d.g, prob.grid_u, d.y.shape)
+    u1, c1 = ST._grid_starts(cfg, base, d, prob.grid_u, columns)
+    u2, c2 = ST._grid_starts_shared(cfg, d, prob.grid_u, ST._grid_features(columns))
+    np.testing.assert_allclose(np.asarray(c2), np.asarray(c1), rtol=1e-9)
+    np.testing.assert_allclose(np.asarray(u2), np.asarray(u1), rtol=1e-7, atol=1e-9)
