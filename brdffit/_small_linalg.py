@@ -1,11 +1,11 @@
 """Small symmetric positive definite solves written out elementwise (Cholesky, unrolled).
 
-The fit's linear systems are tiny (the start grid's 2×2 amplitude problems, the LM step's
-P×P normal equations with P ≤ 8 for the registered models) and come in batches (grid
-points × active sets, or fits vectorised together). LAPACK's ``potrf``/``getrf`` custom calls
+The start grid's linear systems are tiny (2×2 amplitude problems) and come in large batches
+(grid points × active sets × the items of a batch). LAPACK's ``potrf``/``getrf`` custom calls
 run once per matrix with a fixed cost of microseconds each; written out as elementwise
 operations over the batch axes, XLA fuses the whole solve into a few loops. Measured (start
-grid of a 1 024-item batch, ~200 000 systems of 2 × 2): the batch program 551 → 478 ms.
+grid of a 1 024-item batch, ~200 000 systems of 2 × 2): the batch program 551 → 478 ms; for
+the LM step's P×P system (64 lanes at a time) no difference, so it keeps LAPACK.
 """
 
 import jax.numpy as jnp
