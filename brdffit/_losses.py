@@ -26,6 +26,10 @@ cost = ½ Σ r². Inputs are arrays of one shape, (N, C):
 [cube root] cube-root compression of the cosine-weighted BRDF, a lightness-like perceptual
   metric (cf. CIE L* ∝ Y^(1/3)).
 
+``relative``, ``absolute``, ``chi2`` and ``ngan`` are *affine* in f_model (r = w·(f_model −
+f_meas), w independent of f_model; ``Loss.affine``): for them the fitter's start grid gets
+each point's exact cost from its linear amplitude problem.
+
 Only ``chi2`` residuals are normalised by the noise, so only there is the covariance
 (JᵀJ)⁻¹ used as is; for every other loss the fitter scales it by the residual variance.
 Note (measured on multiplicative noise, ../shared/guides/measured-notes.md): ``relative``
