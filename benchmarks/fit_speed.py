@@ -59,14 +59,14 @@ FULL = {
     "repeats": {1_000: 9, 10_000: 7, 100_000: 3, MERL_N: 3},
     "scipy_repeats": {1_000: 7, 10_000: 5, 100_000: 3, MERL_N: 1},
     "rgb_n": MERL_N, "rgb_repeats": 2, "rgb_scipy_repeats": 1,
-    "batch": (1024, 1_000), "batch_scipy": 64, "batch_repeats": 3,
+    "batch": (1024, 1_000), "batch_scipy": 64, "batch_repeats": 3, "batch_hard": 20,
     "cli_n": 10_000, "cli_warm_runs": 3, "rss_n": MERL_N, "rss_channels": (1, 3),
 }
 SMOKE = {
     "sizes": [500],
     "repeats": {500: 1}, "scipy_repeats": {500: 1},
     "rgb_n": 500, "rgb_repeats": 1, "rgb_scipy_repeats": 1,
-    "batch": (4, 500), "batch_scipy": 2, "batch_repeats": 1,
+    "batch": (4, 500), "batch_scipy": 2, "batch_repeats": 1, "batch_hard": 1,
     "cli_n": 500, "cli_warm_runs": 1, "rss_n": 500, "rss_channels": (1,),
 }
 
@@ -500,6 +500,25 @@ def main(argv=None) -> int:
         rows.append(f"| {case} | {name} (first {k} fits) | {fmt_time(1 / rate)} per fit "
                     f"({rate:.0f} fits/s) | 1 | — | — | — | {ok}/{k} | "
                     f"{batch_rate / rate:.1f}× slower |")
+
+    # The same batch with a few items no BRDF fits (log-normal noise): how much they hold up
+    # the others. fit_many's pool of solver lanes (default) against one fit after another.
+    k_hard = cfg["batch_hard"]
+    hard = rng.choice(b, k_hard, replace=False)
+    fittable = np.setdiff1d(np.arange(b), hard)
+    vals_h = vals.copy()
+    vals_h[hard] = np.exp(3.0 * rng.standard_normal((k_hard,) + vals.shape[1:]))
+    for label, kw in (("pool of lanes (default)", {}), ("one after another (lanes=0)",
+                                                        {"lanes": 0})):
+        bf.fit_many(base, "cook-torrance", values=vals_h, loss="relative", **kw)  # compile
+        t0 = time.perf_counter()
+        res_h = bf.fit_many(base, "cook-torrance", values=vals_h, loss="relative", **kw)
+        w_h = time.perf_counter() - t0
+        n_ok = sum(res_h[i].converged for i in fittable)
+        rows.append(f"| {case}, {k_hard} unfittable | brdffit `fit_many`, {label} | "
+                    f"{fmt_time(w_h)} ({b / w_h:.0f} fits/s) | 1 | max "
+                    f"{max(r.n_steps for r in res_h)} steps | — | — | {n_ok}/{b - k_hard} "
+                    f"fittable | |")
 
     # Peak memory and the CLI in fresh processes.
     rss = {c: measure_rss(cfg["rss_n"], c) for c in cfg["rss_channels"]}
