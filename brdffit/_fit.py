@@ -316,10 +316,10 @@ def _program_many(cfg: _Config, base, shared, batched, grid_u, extra_u, chunk: i
                   lanes: int = 0):
     """The same program over a batch.
 
-    One-stage problems (starts on all samples) with ``lanes`` > 0: every item's starts,
-    then all items' solves in one pool of ``lanes`` vectorised lanes (:func:`_solve_pool`),
-    then every item's best start and final quantities. Otherwise ``lax.map`` over chunks of
-    ``chunk`` vectorised fits of :func:`_program_body`.
+    One-stage problems (starts on all samples) with free parameters and ``lanes`` > 0:
+    every item's starts, then all items' solves in one pool of ``lanes`` vectorised lanes
+    (:func:`_solve_pool`), then every item's best start and final quantities. Otherwise
+    ``lax.map`` over chunks of ``chunk`` vectorised fits of :func:`_program_body`.
     """
     columns = None
     if cfg.shared_geometry and cfg.n_grid_starts and cfg.n_sub >= cfg.n_total:
@@ -331,7 +331,7 @@ def _program_many(cfg: _Config, base, shared, batched, grid_u, extra_u, chunk: i
         cos_i = shared["cos_i"] if cfg.shared_geometry else item["cos_i"]
         return _Data(g, item["y"], item["sigma"], cos_i, item["weight"], item["mask"])
 
-    if lanes <= 0 or cfg.n_sub < cfg.n_total:
+    if lanes <= 0 or cfg.n_sub < cfg.n_total or cfg.n_free == 0:
         def one(item):
             return _program_body(cfg, base, item_data(item), grid_u, extra_u, columns,
                                  item.get("rows"))

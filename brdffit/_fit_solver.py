@@ -234,6 +234,17 @@ def _make_solver(cfg: _Config, base: AbstractBRDF, d: _Data):
     return optx.Dogleg(rtol=cfg.rtol, atol=cfg.atol)
 
 
+def _solver_residual(cfg: _Config, base: AbstractBRDF, d: _Data):
+    """u ↦ the residual vector (N·C,) as the solver sees it, rematerialised
+    (``jax.checkpoint``: a linearisation of it stores u, not the model's intermediates)."""
+    loss = LOSSES[cfg.loss]
+
+    def residual(u):
+        return _residual(loss, _model_from_u(cfg, base, u), d).reshape(-1)
+
+    return jax.checkpoint(residual)
+
+
 def _solve(cfg: _Config, base: AbstractBRDF, d: _Data, u0: Array, with_jtj: bool = False):
     """One least-squares solve from ``u0``: (u, result code, steps), and with ``with_jtj``
     (LM only) JᵀJ of the residuals w.r.t. u at the returned point (the solver's last
@@ -245,13 +256,7 @@ def _solve(cfg: _Config, base: AbstractBRDF, d: _Data, u0: Array, with_jtj: bool
     reduction, recompute the model), which keeps the loop state small at large N. The LM
     descent gets JᵀJ from :func:`_normal_equations` instead of from that linearisation.
     """
-    loss = LOSSES[cfg.loss]
-
-    def residual(u):
-        return _residual(loss, _model_from_u(cfg, base, u), d).reshape(-1)
-
-    residual = jax.checkpoint(residual)  # the linearisation stores u, not intermediates
-
+    residual = _solver_residual(cfg, base, d)
     if cfg.n_free == 0:
         return u0, jnp.array(0, dtype=jnp.int32), jnp.array(0)
     assert not with_jtj or cfg.solver == "lm"
@@ -276,7 +281,7 @@ def _solve_pool(cfg: _Config, base: AbstractBRDF, batch: _Data, u0: Array, lanes
     geometry and cos θi when ``per_item_geometry``); problem q fits item q // ``group``
     (``group`` starts per item). Returns, per problem, what :func:`_solve`
     returns with ``with_jtj`` (u, result code, steps, JᵀJ; JᵀJ zero for solvers other than
-    LM).
+    LM). Needs at least one free parameter (``_solve`` handles P = 0).
 
     A ``vmap`` of whole solves runs every lane until the slowest one stops; here one
     while-loop steps all lanes together (optimistix's own ``init``/``step``/``terminate`` of
@@ -288,7 +293,6 @@ def _solve_pool(cfg: _Config, base: AbstractBRDF, batch: _Data, u0: Array, lanes
     """
     b, p = u0.shape
     k = max(1, min(lanes, b))
-    loss = LOSSES[cfg.loss]
     tags = frozenset()
     options: dict = {}
 
@@ -303,8 +307,7 @@ def _solve_pool(cfg: _Config, base: AbstractBRDF, batch: _Data, u0: Array, lanes
                      take(batch.weight), take(batch.mask))
 
     def fn(u, d):
-        return jax.checkpoint(
-            lambda u: _residual(loss, _model_from_u(cfg, base, u), d).reshape(-1))(u), None
+        return _solver_residual(cfg, base, d)(u), None
 
     n_res = batch.y.shape[1] * batch.y.shape[2]
     f_struct = jax.ShapeDtypeStruct((n_res,), u0.dtype)

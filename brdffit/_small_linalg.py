@@ -23,9 +23,7 @@ def spd_solve(a: Array, b: Array) -> Array:
     """
     n = a.shape[-1]
     if n > UNROLL_MAX:
-        chol = jnp.linalg.cholesky(a)
-        z = jnp.linalg.solve(chol, b[..., None])
-        return jnp.linalg.solve(jnp.swapaxes(chol, -1, -2), z)[..., 0]
+        return jnp.linalg.solve(a, b[..., None])[..., 0]
     L = [[None] * n for _ in range(n)]
     for j in range(n):
         s = a[..., j, j] - sum((L[j][k] * L[j][k] for k in range(j)), jnp.zeros_like(a[..., 0, 0]))

@@ -95,3 +95,16 @@ def test_fit_many_rejects_bad_lanes():
         brdffit.fit_many(base, "cook-torrance", values=vals, lanes=-1)
     with pytest.raises(ValueError, match="chunk_size must be"):
         brdffit.fit_many(base, "cook-torrance", values=vals, chunk_size=0)
+
+
+def test_pool_with_every_parameter_fixed():
+    # nothing to solve: the batch takes the plain path and reports the fixed model's cost
+    base, vals = _batch(3)
+    fixed = {"kd": 0.3, "ks": 0.5, "m": 0.25, "eta": 1.5}
+    pooled = brdffit.fit_many(base, "cook-torrance", values=vals, loss="relative", lanes=2,
+                              fixed=fixed)
+    for r, v in zip(pooled, vals, strict=True):
+        one = brdffit.fit(brdffit.Measurement(wi=base.wi, wo=base.wo, values=v),
+                          "cook-torrance", loss="relative", fixed=fixed)
+        assert r.n_params == 0 and r.converged
+        np.testing.assert_allclose(r.cost, one.cost, rtol=1e-12)

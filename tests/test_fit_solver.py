@@ -131,3 +131,21 @@ def test_shared_grid_by_matrix_products_equals_the_grid(channels, loss):
     u2, c2 = ST._grid_starts_shared(cfg, d, prob.grid_u, ST._grid_features(columns))
     np.testing.assert_allclose(np.asarray(c2), np.asarray(c1), rtol=1e-9)
     np.testing.assert_allclose(np.asarray(u2), np.asarray(u1), rtol=1e-7, atol=1e-9)
+
+
+@pytest.mark.parametrize("n", [1, 2, 4, 10])
+def test_small_spd_solve(n):
+    """The unrolled Cholesky solve (and its LAPACK fallback above UNROLL_MAX) against numpy,
+    over a batch of matrices; a matrix that is not positive definite gives NaN."""
+    from brdffit._small_linalg import spd_solve
+
+    rng = np.random.default_rng(n)
+    m = rng.standard_normal((5, n, n))
+    a = m @ np.swapaxes(m, 1, 2) + 0.1 * np.eye(n)
+    b = rng.standard_normal((5, n))
+    x = np.asarray(spd_solve(jnp.asarray(a), jnp.asarray(b)))
+    np.testing.assert_allclose(x, np.linalg.solve(a, b[..., None])[..., 0], rtol=1e-9,
+                               atol=1e-12)
+    if n <= 8:
+        bad = -np.eye(n)[None]
+        assert np.all(np.isnan(np.asarray(spd_solve(jnp.asarray(bad), jnp.ones((1, n))))))
