@@ -112,6 +112,7 @@ START_ATOL = 1e-8
 SUBSAMPLE = 4096  # values used for the grid and the multi-start batch
 GRID_POINTS = 48  # points of the grid over the shape parameters (all dimensions together)
 N_STARTS = 4  # solver starts taken from the best grid points
+COST_TIE_RTOL = 1e-12  # starts whose costs differ by less (relative) reached the same optimum
 POOL_LANES = 64  # fit_many: solves stepped together in the pool of lanes (_solve_pool)
 CHUNK_SIZE = 1  # fit_many without the pool (two-stage items, lanes=0): fits vectorised
 # together inside its lax.map (1: a plain scan).
@@ -199,7 +200,11 @@ def _best_start(cfg: _Config, base: AbstractBRDF, sub: _Data, u0, u_s):
     ok_s = jnp.all(jnp.isfinite(u_s), axis=1)
     u_s = jnp.where(ok_s[:, None], u_s, u0)  # never hand on a NaN: fall back to the start
     cost_s = jax.vmap(lambda u: _cost(LOSSES[cfg.loss], _model_from_u(cfg, base, u), sub))(u_s)
-    best = jnp.argmin(jnp.where(jnp.isfinite(cost_s), cost_s, jnp.inf))
+    cost_s = jnp.where(jnp.isfinite(cost_s), cost_s, jnp.inf)
+    # The first start whose cost ties the lowest within rounding (starts that reach the same
+    # optimum): the pick does not then depend on the last bits of vectorised arithmetic.
+    low = jnp.min(cost_s)
+    best = jnp.argmax(cost_s <= low + COST_TIE_RTOL * jnp.abs(low))
     return u_s[best], best, ok_s[best]
 
 

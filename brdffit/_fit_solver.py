@@ -25,10 +25,18 @@ from ._fit_problem import (
 )
 from ._losses import LOSSES
 from ._models import AbstractBRDF
+from ._small_linalg import spd_solve
 
 TRUST_HIGH_CUTOFF = 0.5  # grow the LM trust region when ratio > this (optimistix: 0.99)
 NULL_STEP_RTOL = 1e-13  # a step changing the cost by less (relative) is a null step
 NORMAL_BLOCK = 65536  # rows per block of the streamed JᵀJ (MERL: 67 ms; 4k–32k rows: 80–110)
+# The LM damping is λ·s with s = trace(JᵀJ)/P (the mean curvature: invariant to the loss's
+# scale and to N) and λ = 1/step size of the trust region, which starts at
+# TRUST_INITIAL_SIZE: λ₀ = 1e-3, Nielsen's τ for a good start (Madsen, Nielsen & Tingleff,
+# "Methods for non-linear least squares problems", 2004, §3.2). optimistix's LM damps by
+# 1/step size absolute from 1: measured, 100 fits of 10³ samples from their grid starts,
+# 7.99 → 6.96 steps (with the Gauss–Newton termination below: 6.91 → 5.79).
+TRUST_INITIAL_SIZE = 1e3
 TAIL_NARROWING = 16  # the solver pool's last phase runs on 1/16 of its lanes (_solve_pool)
 NORMAL_RIDGE = 1e-13  # relative ridge keeping JᵀJ + λI positive definite (rank-deficient J)
 
@@ -137,10 +145,11 @@ class _NormalDampedNewtonDescent(optx.AbstractDescent):
     directly (:func:`_normal_equations`: streamed over blocks, J never stored) and every
     trial step — also after a rejection — is the P×P Cholesky solve
 
-        (JᵀJ + λ I) δ = −Jᵀr,   λ = 1/step_size   (the same λ as optimistix's LM),
+        (JᵀJ + λ I) δ = −Jᵀr,   λ = s/step_size,  s = trace(JᵀJ)/P
 
-    so a rejected step costs one residual evaluation. For P ≪ N this is the
-    normal-equations route (Nocedal & Wright, *Numerical Optimization* §10.3).
+    (optimistix's LM has λ = 1/step_size; relative to the mean curvature s, see
+    TRUST_INITIAL_SIZE), so a rejected step costs one residual evaluation. For P ≪ N this
+    is the normal-equations route (Nocedal & Wright, *Numerical Optimization* §10.3).
     """
 
     normal: _NormalEquations
@@ -156,9 +165,10 @@ class _NormalDampedNewtonDescent(optx.AbstractDescent):
     def step(self, step_size, state):
         tiny = jnp.finfo(step_size.dtype).eps
         pred = step_size > tiny
-        lm = jnp.where(pred, 1.0 / jnp.where(pred, step_size, 1.0), jnp.finfo(step_size.dtype).max)
         p = state.jtr.shape[0]
-        scale = jnp.trace(state.jtj) / p
+        scale = jnp.trace(state.jtj) / p  # λ relative to the mean curvature
+        lm = jnp.where(pred, scale / jnp.where(pred, step_size, 1.0),
+                       jnp.finfo(step_size.dtype).max)
         A = state.jtj + (lm + NORMAL_RIDGE * scale + tiny * tiny) * jnp.eye(p)
         chol = jnp.linalg.cholesky(A)
         delta = jax.scipy.linalg.cho_solve((chol, True), state.jtr)
@@ -187,6 +197,10 @@ class _TrustRegion(optx.ClassicalTrustRegion):
     jtj: Array | None = None
     jtr: Array | None = None
 
+    def init(self, y, f_info_struct):
+        del f_info_struct
+        return type(super().init(y, None))(step_size=jnp.array(TRUST_INITIAL_SIZE))
+
     def predict_reduction(self, y_diff, f_info):
         if self.jtj is None:
             return super().predict_reduction(y_diff, f_info)
@@ -205,8 +219,20 @@ def _quiet(**kwargs) -> None:
 
 
 class _NormalLevenbergMarquardt(optx.AbstractGaussNewton):
-    """optimistix's Gauss–Newton framework with the normal-equation LM descent above and a
-    less conservative trust region (grows when the predicted reduction is reasonably met)."""
+    """optimistix's Gauss–Newton framework with the normal-equation LM descent above, a
+    less conservative trust region (grows when the predicted reduction is reasonably met),
+    and one more termination test.
+
+    optimistix stops when the step just *accepted* passes the Cauchy test
+    (|Δu| ≤ atol + rtol·|u| and the same for the residuals): it takes one more step after
+    the solution is reached only to see that step is small. Here a solve also stops at an
+    accepted point whose undamped Gauss–Newton step δ = −(JᵀJ)⁻¹Jᵀr — from the normal
+    equations the descent has just formed there, no pass over the data — passes the same
+    test on u: the next iterate would move less than the tolerance (MINPACK's and scipy's
+    x-tolerance test, applied to the step before it is taken). Rank-deficient or ill-posed
+    points give a large δ and fall back to optimistix's test. Measured, 100 fits of 10³
+    samples: 6.96 → 5.79 steps, parameters within 2e-8 (relative) of the plain test's.
+    """
 
     rtol: float
     atol: float
@@ -222,7 +248,16 @@ class _NormalLevenbergMarquardt(optx.AbstractGaussNewton):
         search = _TrustRegion(high_cutoff=self.search.high_cutoff, jtj=ds.jtj, jtr=ds.jtr)
         bound = _NormalLevenbergMarquardt(rtol=self.rtol, atol=self.atol, descent=self.descent,
                                           norm=self.norm, search=search, verbose=self.verbose)
-        return super(_NormalLevenbergMarquardt, bound).step(fn, y, args, options, state, tags)
+        y, state, aux = super(_NormalLevenbergMarquardt, bound).step(fn, y, args, options,
+                                                                     state, tags)
+        ds = state.descent_state  # normal equations at y, the last accepted point
+        p = ds.jtr.shape[0]
+        ridge = NORMAL_RIDGE * jnp.trace(ds.jtj) / p * jnp.eye(p)
+        delta = spd_solve(ds.jtj + ridge, ds.jtr)  # NaN if not positive definite: no stop
+        small = self.norm(jnp.abs(delta) / (self.atol + self.rtol * jnp.abs(y))) < 1
+        fresh = state.num_steps_since_acceptance == 0  # this step accepted y
+        state = eqx.tree_at(lambda s: s.terminate, state, state.terminate | (fresh & small))
+        return y, state, aux
 
 
 def _make_solver(cfg: _Config, base: AbstractBRDF, d: _Data):
