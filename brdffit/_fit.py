@@ -21,8 +21,10 @@ model f_r(ωi → ωo; p) minimising ½ Σ r(f_model, f_meas)² for a residual r
 4. **Solver.** Levenberg–Marquardt composed from optimistix parts (its Gauss–Newton
    framework, ``ClassicalTrustRegion(high_cutoff=0.5)`` — less conservative than the
    default, measured to save steps — and a descent of our own): the damped normal equations
-   (JᵀJ + λI)δ = −Jᵀr are formed as P×P matrices once per *accepted* point and solved by
-   Cholesky for every trial λ, so a rejected step costs one residual evaluation. JᵀJ and
+   (JᵀJ + λsI)δ = −Jᵀr (s = trace(JᵀJ)/P) are formed as P×P matrices once per *accepted*
+   point and solved by Cholesky for every trial λ, so a rejected step costs one residual
+   evaluation; a solve stops as soon as the Gauss–Newton step from an accepted point is
+   below the tolerance (besides optimistix's Cauchy test on the last step). JᵀJ and
    Jᵀr are exact (forward-mode JAX) and assembled from one tangent per parameter *slot*
    (kd, ks, m, η — not per channel) and the loss's elementwise slope, streamed over blocks
    of samples, so the N×P Jacobian is never stored; the residual optimistix linearises is
@@ -100,7 +102,7 @@ from ._result import ComparisonResult, Deferred, FitResult
 
 # --- solver configuration (named once) ----------------------------------------------------
 SOLVERS = ("lm", "gauss-newton", "dogleg")
-RTOL = 1e-8  # relative tolerance on parameter and residual changes (Cauchy test)
+RTOL = 1e-8  # relative tolerance on parameter (and residual) changes, see _fit_solver
 ATOL = 1e-8  # absolute tolerance of the same test: the unconstrained parameters u are O(1)
 # and dimensionless, so a floor equal to RTOL (not 1e-10) keeps a parameter near u = 0 (kd =
 # 0.5 is u = 0) from needing one more step than the others; measured on 24 Cook–Torrance
@@ -114,6 +116,7 @@ GRID_POINTS = 48  # points of the grid over the shape parameters (all dimensions
 N_STARTS = 4  # solver starts taken from the best grid points
 COST_TIE_RTOL = 1e-12  # starts whose costs differ by less (relative) reached the same optimum
 POOL_LANES = 64  # fit_many: solves stepped together in the pool of lanes (_solve_pool)
+MAX_WORKERS = 2  # fit_many: threads solving parts of a pool batch at once (_run_many)
 CHUNK_SIZE = 1  # fit_many without the pool (two-stage items, lanes=0): fits vectorised
 # together inside its lax.map (1: a plain scan).
 # Every fit of a chunk runs as many steps as its slowest. Measured on 2 CPU cores, 1024 clean
@@ -199,6 +202,8 @@ def _best_start(cfg: _Config, base: AbstractBRDF, sub: _Data, u0, u_s):
     start): (u, its index, whether its solve was finite)."""
     ok_s = jnp.all(jnp.isfinite(u_s), axis=1)
     u_s = jnp.where(ok_s[:, None], u_s, u0)  # never hand on a NaN: fall back to the start
+    if u_s.shape[0] == 1:  # one start: nothing to compare (fit_many's default)
+        return u_s[0], jnp.array(0), ok_s[0]
     cost_s = jax.vmap(lambda u: _cost(LOSSES[cfg.loss], _model_from_u(cfg, base, u), sub))(u_s)
     cost_s = jnp.where(jnp.isfinite(cost_s), cost_s, jnp.inf)
     # The first start whose cost ties the lowest within rounding (starts that reach the same
@@ -208,19 +213,25 @@ def _best_start(cfg: _Config, base: AbstractBRDF, sub: _Data, u0, u_s):
     return u_s[best], best, ok_s[best]
 
 
+def _h_direct(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array) -> Array:
+    """JᵀJ w.r.t. the physical parameters at ``x``, by a pass over the data."""
+    return _normal_equations(cfg, base, d, x, jnp.ones_like(x))[0]
+
+
 def _finish(cfg: _Config, base: AbstractBRDF, d: _Data, u_f, ok_f, H_u, res_f, steps_f,
-            steps_start, steps_all) -> dict:
+            steps_start, steps_all, direct: bool = True) -> dict:
     """The program's outputs at the solution ``u_f``: values, residuals, JᵀJ w.r.t. the
-    physical parameters (from the solver's ``H_u`` where usable), cost, lobe samples."""
+    physical parameters (from the solver's ``H_u`` where usable), cost, lobe samples.
+
+    ``direct=False`` (a batch deciding for a whole chunk, :func:`_finish_chunk`): where
+    ``H_u`` is not usable, "H" is left as is and "h_usable" says so.
+    """
     loss = LOSSES[cfg.loss]
     x = _u_to_x(cfg, u_f)
     model = _model_from_x(cfg, base, x)
     f = _model_values(model, d)
     r = _residual(loss, model, d)
-
-    def h_direct():
-        return _normal_equations(cfg, base, d, x, jnp.ones_like(x))[0]
-
+    extra = {}
     if cfg.n_free and H_u is not None:
         # Reuse the solver's JᵀJ (w.r.t. u, at u_f): J_x = J_u diag(du/dx) since each x_i
         # depends on u_i alone, so H_x = H_u / (dx/du)(dx/du)ᵀ — no extra full-data pass.
@@ -229,12 +240,16 @@ def _finish(cfg: _Config, base: AbstractBRDF, d: _Data, u_f, ok_f, H_u, res_f, s
         _, dxdu = jax.jvp(lambda u: _u_to_x(cfg, u), (u_f,), (jnp.ones_like(u_f),))
         usable = ok_f & jnp.all(jnp.abs(dxdu) > REUSE_MIN_SLOPE * (1.0 + jnp.abs(x)))
         usable &= jnp.all(jnp.isfinite(H_u))
-        H = jax.lax.cond(usable, lambda: H_u / jnp.outer(dxdu, dxdu), h_direct)
+        if direct:
+            H = jax.lax.cond(usable, lambda: H_u / jnp.outer(dxdu, dxdu),
+                             lambda: _h_direct(cfg, base, d, x))
+        else:
+            H, extra = H_u / jnp.outer(dxdu, dxdu), {"h_usable": usable}
     elif cfg.n_free:
-        H = h_direct()
+        H = _h_direct(cfg, base, d, x)
     else:
         H = jnp.zeros((0, 0))
-    return {
+    return extra | {
         "u": u_f, "x": x, "result": res_f, "steps": steps_f, "steps_start": steps_start,
         "steps_starts_all": steps_all,  # every start's steps (diagnostics: benchmarks' floor)
         "f": f, "r": r, "H": H, "cost": 0.5 * jnp.sum(r * r),
@@ -366,11 +381,48 @@ def _program_many(cfg: _Config, base, shared, batched, grid_u, extra_u, chunk: i
         u_b, best, ok_b = _best_start(cfg, base, d, u0_i, u_i)
         return _finish(cfg, base, d, u_b, ok_b, jtj_i[best] if keep_jtj else None,
                        res_i[best], steps_i[best], jnp.zeros_like(steps_i[best]),
-                       jnp.sum(steps_i))
+                       jnp.sum(steps_i), direct=not keep_jtj)
+
+    def finish_chunk(a):
+        # vmapped, a lax.cond per item would run both branches for every item (a
+        # select): the direct JᵀJ pass (~25 µs per 10³-sample item) runs only for chunks
+        # holding an item that needs it. Measured, 1 024 items × 10³ samples: the finish
+        # 80 → ~15 ms, the batch program 414 → 282–293 ms.
+        out = jax.vmap(finish)(a)
+        if not keep_jtj:
+            return out
+        usable = out.pop("h_usable")
+
+        def fill():
+            h_d = jax.vmap(lambda item, x: _h_direct(cfg, base, item_data(item), x))(
+                a[0], out["x"])
+            return jnp.where(usable[:, None, None], out["H"], h_d)
+
+        out["H"] = jax.lax.cond(jnp.all(usable), lambda: out["H"], fill)
+        return out
 
     sols = (u.reshape(b, n_st, p), res.reshape(b, n_st), steps.reshape(b, n_st),
             jtj.reshape(b, n_st, p, p))
-    return jax.lax.map(finish, (batched, u0) + sols, batch_size=lanes)
+    return _map_chunks(finish_chunk, (batched, u0) + sols, lanes)
+
+
+def _map_chunks(fn, xs, size: int):
+    """``fn`` (taking and returning pytrees with a leading batch axis) over chunks of
+    ``size`` items of ``xs`` in a scan, the remainder as one smaller chunk: as
+    ``lax.map(..., batch_size=size)``, but ``fn`` sees the whole chunk (it can branch on
+    all of it, :func:`_program_many`'s finish)."""
+    b = jax.tree_util.tree_leaves(xs)[0].shape[0]
+    n, rest = divmod(b, size)
+    outs = []
+    if n:
+        main = jax.tree_util.tree_map(
+            lambda a: a[: n * size].reshape((n, size) + a.shape[1:]), xs)
+        out = jax.lax.map(fn, main)
+        outs.append(jax.tree_util.tree_map(lambda a: a.reshape((n * size,) + a.shape[2:]), out))
+    if rest:
+        outs.append(fn(jax.tree_util.tree_map(lambda a: a[n * size:], xs)))
+    return outs[0] if len(outs) == 1 else jax.tree_util.tree_map(
+        lambda *a: jnp.concatenate(a), *outs)
 
 
 # --- preparing a problem (boundary: validation and clear errors) ---------------------------
@@ -756,8 +808,8 @@ def _results_from(prob: _Problem, out: dict, wall: float, masks, ys, sigmas, cos
         converged = bool(code == 0 and finite[i])
         notes = _diagnose(prob, xi, ident[i], se[i], int(lobe[i]), int(n_grazing[i]))
         if converged:
-            msg = (f"converged after {steps[i]} steps (changes in parameters and residuals "
-                   f"below rtol={cfg.rtol:g})")
+            msg = (f"converged after {steps[i]} steps (parameter changes below "
+                   f"rtol={cfg.rtol:g})")
         else:
             why = (optx.RESULTS._index_to_message[code].split("\n")[0] if code
                    else "non-finite cost")
@@ -953,6 +1005,7 @@ def fit_many(
     sigma: np.ndarray | None = None,
     chunk_size: int = CHUNK_SIZE,
     lanes: int = POOL_LANES,
+    workers: int | None = None,
     **options,
 ) -> list[FitResult]:
     """Fit one model to many measurements at once: one compiled program, not a Python loop.
@@ -969,14 +1022,23 @@ def fit_many(
     finishes takes the next waiting solve, so the batch costs about its total number of
     steps / ``lanes`` vectorised steps and a hard item holds up no other. Larger items (or
     ``lanes=0``) run one after another through ``lax.map``, in vectorised chunks of
-    ``chunk_size``. Returns one FitResult per item, in order; ``wall_time_s`` of each is
-    the batch's time divided by its size.
+    ``chunk_size``. A pool batch of at least ``workers`` × ``lanes`` items is split into
+    ``workers`` parts solved by as many threads at once (default: ``MAX_WORKERS`` or the
+    number of CPUs, whichever is fewer; the results do not depend on it). Returns one
+    FitResult per item, in order; ``wall_time_s`` of each is the batch's time divided by
+    its size.
     """
     if isinstance(lanes, bool) or not isinstance(lanes, (int, np.integer)) or lanes < 0:
         raise ValueError(f"lanes must be a whole number ≥ 0, got {lanes!r}")
     if (isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer))
             or chunk_size < 1):
         raise ValueError(f"chunk_size must be a whole number ≥ 1, got {chunk_size!r}")
+    if workers is None:
+        import os
+
+        workers = max(1, min(MAX_WORKERS, os.cpu_count() or 1))
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ValueError(f"workers must be a whole number ≥ 1, got {workers!r}")
     if options.get("per_channel"):
         raise ValueError("fit_many does not take per_channel=True; split channels first")
     options.pop("per_channel", None)
@@ -995,7 +1057,8 @@ def fit_many(
                 f"measurement's geometry, got {np.shape(values)}"
             )
         sig = None if sigma is None else np.broadcast_to(np.asarray(sigma, float), vals.shape)
-        return _fit_batch(m, vals, sig, model, True, chunk_size, lanes, options)
+        return _fit_batch(m, vals, sig, model, True, chunk_size, lanes, options,
+                          workers=workers)
     ms = list(measurements)
     if not ms:
         return []
@@ -1017,14 +1080,51 @@ def fit_many(
         sig = None if first.sigma is None else np.stack([g.sigma for g in group])
         masks = np.stack([g.mask for g in group])
         res = _fit_batch(group, vals, sig, model, same_geo, chunk_size, lanes, options,
-                         masks=masks)
+                         masks=masks, workers=workers)
         for i, r in zip(idx, res, strict=True):
             out[i] = r
     return out  # type: ignore[return-value]
 
 
+def _run_many(cfg: _Config, prob: _Problem, shared_d: dict, batched: dict, chunk: int,
+              lanes: int, workers: int) -> dict:
+    """:func:`_program_many` over the batch, its outputs as numpy arrays.
+
+    A pool batch of at least ``workers`` × ``lanes`` items is cut into ``workers`` equal
+    parts (the last padded by repeating its final item: one compiled program for all), run
+    by that many threads at once. XLA runs one program's small loops on one core most of
+    the time, so two programs keep both cores of a 2-core machine busy: measured, 1 024
+    items × 10³ samples, two halves in two threads 351–375 ms against 400–412 ms as one
+    program and 456–525 ms for the halves one after the other. jax compiles the program
+    once for concurrent first calls.
+    """
+    b = batched["y"].shape[0]
+    pooled = lanes > 0 and cfg.n_sub >= cfg.n_total and cfg.n_free > 0
+    parts = min(workers, b // lanes) if pooled else 1
+
+    def run(part: dict) -> dict:
+        out = _program_many(cfg, prob.base, shared_d, part, prob.grid_u, prob.extra_u,
+                            chunk, lanes)
+        return jax.tree_util.tree_map(np.asarray, out)
+
+    if parts <= 1:
+        return run(batched)
+    size = -(-b // parts)
+    pad = size * parts - b
+    if pad:
+        batched = jax.tree_util.tree_map(
+            lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]), batched)
+    pieces = [jax.tree_util.tree_map(lambda a, i=i: a[i * size:(i + 1) * size], batched)
+              for i in range(parts)]
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=parts) as ex:
+        outs = list(ex.map(run, pieces))
+    return jax.tree_util.tree_map(lambda *a: np.concatenate(a)[:b], *outs)
+
+
 def _fit_batch(ms, vals, sig, model, shared, chunk, lanes, options,
-               masks=None) -> list[FitResult]:
+               masks=None, workers=1) -> list[FitResult]:
     t0 = time.perf_counter()
     first = ms if isinstance(ms, Measurement) else ms[0]
     b = vals.shape[0]
@@ -1082,9 +1182,8 @@ def _fit_batch(ms, vals, sig, model, shared, chunk, lanes, options,
         geos = [_geometry_jit(jnp.asarray(m.wi), jnp.asarray(m.wo)) for m in ms]
         batched["g"] = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *geos)
         batched["cos_i"] = jnp.stack([jnp.asarray(m.wi[:, 2]) for m in ms])
-    out = _program_many(cfg, prob.base, shared_d, batched, prob.grid_u, prob.extra_u,
-                        int(max(1, min(chunk, b))), int(min(lanes, b)))
-    out = jax.tree_util.tree_map(np.asarray, out)
+    out = _run_many(cfg, prob, shared_d, batched, int(max(1, min(chunk, b))),
+                    int(min(lanes, b)), workers)
     wall = (time.perf_counter() - t0) / b
     if shared:
         cos_i = np.broadcast_to(first.wi[:, 2], item_masks.shape[:2])

@@ -108,3 +108,37 @@ def test_pool_with_every_parameter_fixed():
                           "cook-torrance", loss="relative", fixed=fixed)
         assert r.n_params == 0 and r.converged
         np.testing.assert_allclose(r.cost, one.cost, rtol=1e-12)
+
+
+def test_pool_split_over_worker_threads():
+    # 7 items, 3 lanes, 2 workers: two parts of 4 (the last padded with a copy of item 6),
+    # run by two threads; each item's fit equals the one-thread pool's
+    base, vals = _batch(7, seed=2)
+    two = brdffit.fit_many(base, "cook-torrance", values=vals, loss="relative", lanes=3,
+                           workers=2)
+    one = brdffit.fit_many(base, "cook-torrance", values=vals, loss="relative", lanes=3,
+                           workers=1)
+    assert len(two) == len(one) == 7
+    for a, b in zip(two, one, strict=True):
+        _same(a, b)
+    with pytest.raises(ValueError, match="workers must be a whole number"):
+        brdffit.fit_many(base, "cook-torrance", values=vals, workers=0)
+
+
+def test_pool_direct_jacobian_for_a_parameter_at_its_bound():
+    # item 2 has no diffuse part: kd runs to its bound 0, where the solver's JᵀJ (in the
+    # unconstrained u) cannot be turned into JᵀJ in x, and the finish evaluates it directly
+    # for that item's chunk (5 items, chunks of 2 and a remainder of 1)
+    base, vals = _batch(5, seed=3)
+    wi, wo = base.wi, base.wo
+    pure_lobe = brdffit.make_model("cook-torrance", kd=0.0, ks=0.6, m=0.9, eta=1.6)
+    noise = np.random.default_rng(0).standard_normal(N)
+    vals[2, :, 0] = np.asarray(pure_lobe(wi, wo)) * (1.0 + 0.02 * noise)
+    # (absolute residuals: the lobe alone is ~1e-23 for some pairs, too small to divide by)
+    pooled = brdffit.fit_many(base, "cook-torrance", values=vals, loss="absolute", lanes=2,
+                              workers=1)
+    plain = brdffit.fit_many(base, "cook-torrance", values=vals, loss="absolute", lanes=0)
+    assert pooled[2].params["kd"] < 1e-6 and "kd is at its lower bound" in pooled[2].message
+    for a, b in zip(pooled, plain, strict=True):
+        _same(a, b)
+        assert np.all(np.isfinite(a.covariance))
