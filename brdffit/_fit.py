@@ -21,15 +21,14 @@ model f_r(ωi → ωo; p) minimising ½ Σ r(f_model, f_meas)² for a residual r
 4. **Solver.** Levenberg–Marquardt composed from optimistix parts (its Gauss–Newton
    framework, ``ClassicalTrustRegion(high_cutoff=0.5)`` — less conservative than the
    default, measured to save steps — and a descent of our own): the damped normal equations
-   (JᵀJ + λsI)δ = −Jᵀr (s = trace(JᵀJ)/P) are formed as P×P matrices once per *accepted*
-   point and solved by Cholesky for every trial λ, so a rejected step costs one residual
-   evaluation; a solve stops as soon as the Gauss–Newton step from an accepted point is
+   (JᵀJ + λsI)δ = −Jᵀr (s = trace(JᵀJ)/P) are formed as P×P matrices with the residuals
+   of each trial point (one model evaluation per step) and solved by Cholesky for every
+   trial λ; a solve stops as soon as the Gauss–Newton step from an accepted point is
    below the tolerance (besides optimistix's Cauchy test on the last step). JᵀJ and
    Jᵀr are exact (forward-mode JAX) and assembled from one tangent per parameter *slot*
    (kd, ks, m, η — not per channel) and the loss's elementwise slope, streamed over blocks
-   of samples, so the N×P Jacobian is never stored; the residual optimistix linearises is
-   rematerialised (``jax.checkpoint``), so its loop state holds no model intermediates.
-   Gauss–Newton and Dogleg (stock optimistix) are selectable.
+   of samples, so the N×P Jacobian is never stored and the loop state holds no model
+   intermediates. Gauss–Newton and Dogleg (stock optimistix) are selectable.
 5. **One compile** per (model, data shape, options): starts, batch of solves, refinement and
    the final Jacobian are one ``eqx.filter_jit`` program. :func:`fit_many` compiles one
    program for a whole batch, not a Python loop of compiles nor a ``vmap`` of whole

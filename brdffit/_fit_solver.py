@@ -66,9 +66,12 @@ def _slot_tangents(cfg: _Config, model: AbstractBRDF, d: _Data):
     return f, T
 
 
-def _normal_block(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv: Array):
+def _normal_block(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv: Array,
+                  with_residual: bool = False):
     """JᵀJ (P, P) and Jᵀr (P,) of one block of samples, J with respect to v where x = x(v)
-    elementwise with slope ``dxdv`` (u-space in the solver, x-space for the covariance).
+    elementwise with slope ``dxdv`` (u-space in the solver, x-space for the covariance);
+    with ``with_residual`` also the residuals (N, C) as :func:`_residual` gives them (0
+    where not fitted, non-finite values kept), from the same model evaluation.
 
     J is assembled from the slot tangents and the loss's elementwise slope ρ'(f):
     J[(n,c), p] = ρ'(f_nc) · ∂f_nc/∂x_p · dx_p/dv_p, zero where a value is not fitted.
@@ -77,6 +80,7 @@ def _normal_block(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv: Ar
     f, T = _slot_tangents(cfg, _model_from_x(cfg, base, x), d)
     r, w = jax.jvp(lambda f: loss.residual(f, d.y, d.sigma, d.cos_i[:, None], d.weight),
                    (f,), (jnp.ones_like(f),))
+    r_fit = jnp.where(d.mask, r, 0.0)
     ok = d.mask & jnp.isfinite(r)
     w = jnp.where(ok, w, 0.0)
     r = jnp.where(ok, r, 0.0)
@@ -90,31 +94,41 @@ def _normal_block(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv: Ar
     Jt = jnp.stack(rows).reshape(len(rows), -1)  # (P, N·C)
     Jt = jnp.where(jnp.isfinite(Jt), Jt, 0.0)
     Jr = Jt.T  # (N·C, P) row layout: measured 640 vs 740 ms per MERL-size fit
-    return Jr.T @ Jr, Jr.T @ r.reshape(-1)
+    out = Jr.T @ Jr, Jr.T @ r.reshape(-1)
+    return (*out, r_fit) if with_residual else out
 
 
-def _normal_equations(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv: Array):
-    """JᵀJ and Jᵀr over all samples. Large data: blocks of NORMAL_BLOCK rows summed in a
-    scan (plus one block for the remainder), so the N×P Jacobian is never stored."""
+def _normal_equations(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv: Array,
+                      with_residual: bool = False):
+    """JᵀJ and Jᵀr over all samples (and the residuals, see :func:`_normal_block`). Large
+    data: blocks of NORMAL_BLOCK rows summed in a scan (plus one block for the remainder),
+    so the N×P Jacobian is never stored."""
     n = d.y.shape[0]
     nb = n // NORMAL_BLOCK
     if nb < 2:
-        return _normal_block(cfg, base, d, x, dxdv)
+        return _normal_block(cfg, base, d, x, dxdv, with_residual)
     m = nb * NORMAL_BLOCK
 
     def add(acc, i):
         # each block sliced inside the loop (slicing all blocks up front copies the data)
         db = jax.tree_util.tree_map(
             lambda a: jax.lax.dynamic_slice_in_dim(a, i * NORMAL_BLOCK, NORMAL_BLOCK), d)
-        h, g = _normal_block(cfg, base, db, x, dxdv)
-        return (acc[0] + h, acc[1] + g), None
+        out = _normal_block(cfg, base, db, x, dxdv, with_residual)
+        return (acc[0] + out[0], acc[1] + out[1]), (out[2] if with_residual else None)
 
     p = cfg.n_free
     zero = (jnp.zeros((p, p), x.dtype), jnp.zeros((p,), x.dtype))
-    h, g = jax.lax.scan(add, zero, jnp.arange(nb))[0]
+    (h, g), rs = jax.lax.scan(add, zero, jnp.arange(nb))
+    if with_residual:
+        rs = [rs.reshape((m,) + rs.shape[2:])]
     if m < n:
-        ht, gt = _normal_block(cfg, base, jax.tree_util.tree_map(lambda a: a[m:], d), x, dxdv)
-        h, g = h + ht, g + gt
+        tail = _normal_block(cfg, base, jax.tree_util.tree_map(lambda a: a[m:], d), x, dxdv,
+                             with_residual)
+        h, g = h + tail[0], g + tail[1]
+        if with_residual:
+            rs.append(tail[2])
+    if with_residual:
+        return h, g, jnp.concatenate(rs) if len(rs) > 1 else rs[0]
     return h, g
 
 
@@ -125,9 +139,9 @@ class _NormalEquations(eqx.Module):
     base: AbstractBRDF
     d: _Data
 
-    def __call__(self, u: Array):
+    def __call__(self, u: Array, with_residual: bool = False):
         x, dxdu = jax.jvp(lambda u: _u_to_x(self.cfg, u), (u,), (jnp.ones_like(u),))
-        return _normal_equations(self.cfg, self.base, self.d, x, dxdu)
+        return _normal_equations(self.cfg, self.base, self.d, x, dxdu, with_residual)
 
 
 # --- optimistix solver --------------------------------------------------------------------
@@ -137,22 +151,24 @@ class _NormalState(eqx.Module):
 
 
 class _NormalDampedNewtonDescent(optx.AbstractDescent):
-    """Levenberg–Marquardt step from the P×P normal equations, formed on accepted steps only.
+    """Levenberg–Marquardt step from the P×P normal equations of the last accepted point.
 
     optimistix's ``DampedNewtonDescent`` materialises the N×P Jacobian from the
     linearisation for every trust-region trial (accepted or rejected) and solves the
-    (N+P)×P augmented system. Here ``query`` (accepted points only) evaluates JᵀJ and Jᵀr
-    directly (:func:`_normal_equations`: streamed over blocks, J never stored) and every
+    (N+P)×P augmented system. Here ``query`` (accepted points only) takes JᵀJ and Jᵀr —
+    ``given`` by the solver, which evaluated them with the point's residuals, else
+    evaluated (:func:`_normal_equations`: streamed over blocks, J never stored) — and every
     trial step — also after a rejection — is the P×P Cholesky solve
 
         (JᵀJ + λ I) δ = −Jᵀr,   λ = s/step_size,  s = trace(JᵀJ)/P
 
     (optimistix's LM has λ = 1/step_size; relative to the mean curvature s, see
-    TRUST_INITIAL_SIZE), so a rejected step costs one residual evaluation. For P ≪ N this
-    is the normal-equations route (Nocedal & Wright, *Numerical Optimization* §10.3).
+    TRUST_INITIAL_SIZE). For P ≪ N this is the normal-equations route (Nocedal & Wright,
+    *Numerical Optimization* §10.3).
     """
 
     normal: _NormalEquations
+    given: tuple | None = None  # (JᵀJ, Jᵀr) at the point queried, already evaluated
 
     def init(self, y, f_info_struct):
         p = y.shape[0]
@@ -160,7 +176,7 @@ class _NormalDampedNewtonDescent(optx.AbstractDescent):
 
     def query(self, y, f_info, state):
         del f_info
-        return _NormalState(*self.normal(y))
+        return _NormalState(*(self.given if self.given is not None else self.normal(y)))
 
     def step(self, step_size, state):
         tiny = jnp.finfo(step_size.dtype).eps
@@ -243,13 +259,27 @@ class _NormalLevenbergMarquardt(optx.AbstractGaussNewton):
 
     def step(self, fn, y, args, options, state, tags):
         # optimistix's Gauss–Newton step, with the trust region given the normal equations
-        # of the last accepted point (the descent state) for its predicted reduction.
+        # of the last accepted point (the descent state) for its predicted reduction, and
+        # the trial point evaluated once: ``fn`` (:func:`_solver_fn`) gives the residuals
+        # and the normal equations there from one model evaluation; optimistix's step then
+        # reads the residuals and, if it accepts the point, the descent reads the normal
+        # equations (instead of a residual pass per trial and a normal-equation pass per
+        # accepted point. Measured, N = 10⁵, the whole fit (best of 40): 42.7 → 34.8 ms and
+        # 47.5 → 40.6 ms in two alternating runs; a rejected trial now costs a normal-
+        # equation pass instead of a residual pass, but rejections are rare (0–1 per fit).
+        r_eval, normal_eval = fn(state.y_eval, args)
         ds = state.descent_state
         search = _TrustRegion(high_cutoff=self.search.high_cutoff, jtj=ds.jtj, jtr=ds.jtr)
-        bound = _NormalLevenbergMarquardt(rtol=self.rtol, atol=self.atol, descent=self.descent,
+        descent = _NormalDampedNewtonDescent(self.descent.normal, given=normal_eval)
+        bound = _NormalLevenbergMarquardt(rtol=self.rtol, atol=self.atol, descent=descent,
                                           norm=self.norm, search=search, verbose=self.verbose)
-        y, state, aux = super(_NormalLevenbergMarquardt, bound).step(fn, y, args, options,
-                                                                     state, tags)
+
+        def evaluated(u, args):  # optimistix evaluates at state.y_eval: the values above
+            del u, args
+            return r_eval, normal_eval
+
+        y, state, aux = super(_NormalLevenbergMarquardt, bound).step(evaluated, y, args,
+                                                                     options, state, tags)
         ds = state.descent_state  # normal equations at y, the last accepted point
         p = ds.jtr.shape[0]
         ridge = NORMAL_RIDGE * jnp.trace(ds.jtj) / p * jnp.eye(p)
@@ -280,27 +310,42 @@ def _solver_residual(cfg: _Config, base: AbstractBRDF, d: _Data):
     return jax.checkpoint(residual)
 
 
+def _solver_fn(cfg: _Config, base: AbstractBRDF, d: _Data):
+    """(u, args) ↦ (residual vector (N·C,), aux), the function the solver minimises.
+
+    LM: aux is (JᵀJ, Jᵀr) at u, from the same model evaluation as the residuals
+    (:func:`_normal_equations`); u enters through ``stop_gradient``, since optimistix's
+    linearisation of the residuals is not used (the trust region and the descent work from
+    the normal equations), so it costs nothing and stores nothing. Other solvers: the
+    rematerialised residual (:func:`_solver_residual`) and no aux.
+    """
+    if cfg.solver == "lm":
+        normal = _NormalEquations(cfg, base, d)
+
+        def fused(u, args):
+            del args
+            h, g, r = normal(jax.lax.stop_gradient(u), with_residual=True)
+            return r.reshape(-1), (h, g)
+
+        return fused
+    residual = _solver_residual(cfg, base, d)
+    return lambda u, args: (residual(u), None)
+
+
 def _solve(cfg: _Config, base: AbstractBRDF, d: _Data, u0: Array, with_jtj: bool = False):
     """One least-squares solve from ``u0``: (u, result code, steps), and with ``with_jtj``
     (LM only) JᵀJ of the residuals w.r.t. u at the returned point (the solver's last
     accepted point, whose normal matrix the LM descent keeps).
 
-    The residual handed to optimistix is rematerialised (``jax.checkpoint``): the
-    linearisation optimistix takes at every trial point then stores only u, not every
-    intermediate of the model (its products J·δ, used by the trust region's predicted
-    reduction, recompute the model), which keeps the loop state small at large N. The LM
-    descent gets JᵀJ from :func:`_normal_equations` instead of from that linearisation.
+    The function handed to optimistix is :func:`_solver_fn`: for LM the residuals and the
+    normal equations of each trial point from one evaluation (nothing of the model is kept
+    in the loop state); for the other solvers the rematerialised residual.
     """
-    residual = _solver_residual(cfg, base, d)
     if cfg.n_free == 0:
         return u0, jnp.array(0, dtype=jnp.int32), jnp.array(0)
     assert not with_jtj or cfg.solver == "lm"
-
-    def fn(u, args):
-        return residual(u)
-
-    sol = optx.least_squares(fn, _make_solver(cfg, base, d), u0, max_steps=cfg.max_steps,
-                             throw=False)
+    sol = optx.least_squares(_solver_fn(cfg, base, d), _make_solver(cfg, base, d), u0,
+                             has_aux=True, max_steps=cfg.max_steps, throw=False)
     out = sol.value, jnp.asarray(sol.result._value, dtype=jnp.int32), sol.stats["num_steps"]
     if with_jtj:
         return (*out, sol.state.descent_state.jtj)
@@ -342,13 +387,15 @@ def _solve_pool(cfg: _Config, base: AbstractBRDF, batch: _Data, u0: Array, lanes
                      take(batch.weight), take(batch.mask))
 
     def fn(u, d):
-        return _solver_residual(cfg, base, d)(u), None
+        return _solver_fn(cfg, base, d)(u, None)
 
     n_res = batch.y.shape[1] * batch.y.shape[2]
     f_struct = jax.ShapeDtypeStruct((n_res,), u0.dtype)
+    aux_struct = ((jax.ShapeDtypeStruct((p, p), u0.dtype), jax.ShapeDtypeStruct((p,), u0.dtype))
+                  if cfg.solver == "lm" else None)
 
     def init_lane(d, u):
-        return _make_solver(cfg, base, d).init(fn, u, d, options, f_struct, None, tags)
+        return _make_solver(cfg, base, d).init(fn, u, d, options, f_struct, aux_struct, tags)
 
     def step_lane(d, u, state):
         solver = _make_solver(cfg, base, d)
