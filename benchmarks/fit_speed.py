@@ -21,8 +21,8 @@ Methods:
 
 The floor of a brdffit fit is (solver steps of its full-data solve) × (one jitted evaluation
 of the residual and the fit's own exact Jacobian products JᵀJ, Jᵀr at that N — the function
-the LM descent calls at every accepted point): the work any Levenberg–Marquardt with that
-step count must do. The start stage (grid and starts on ≤ 4 096 samples) is outside it.
+its LM solver evaluates at every step): the work any Levenberg–Marquardt with that step
+count must do. The start stage (grid and starts on ≤ 4 096 samples) is outside it.
 Peak memory is the peak RSS (VmHWM) of a fresh process that
 builds the MERL-size data and fits it. The CLI rows run ``python -m brdffit fit FILE -o OUT`` as a
 fresh process with an empty and then a warm ``BRDFFIT_CACHE_DIR``.
@@ -231,21 +231,15 @@ def fit_problem(meas):
 
 def jacobian_eval_time(meas, repeats: int) -> float:
     """Seconds of one jitted residual + exact Jacobian at the fit's data size: the
-    residual r and the fit's own Jacobian products JᵀJ, Jᵀr (forward mode, the same
-    function the solver calls at every accepted point)."""
+    residual r and the fit's own Jacobian products JᵀJ, Jᵀr (forward mode), from the very
+    function its LM solver evaluates once per step (``_fit_solver._solver_fn``)."""
     import jax
 
-    import brdffit._fit as F  # noqa: N812
+    import brdffit._fit_solver as S  # noqa: N812
 
     prob = fit_problem(meas)
     cfg, base, d = prob.cfg, prob.base, prob.data
-    loss = F.LOSSES[cfg.loss]
-
-    def r_of_u(u):
-        return F._residual(loss, F._model_from_u(cfg, base, u), d).reshape(-1)
-
-    normal = F._NormalEquations(cfg, base, d)
-    ev = jax.jit(lambda u: (r_of_u(u), normal(u)))
+    ev = jax.jit(lambda u: S._solver_fn(cfg, base, d)(u, None))
     u = jax.numpy.zeros(cfg.n_free)
     jax.block_until_ready(ev(u))
     ts = []

@@ -693,21 +693,39 @@ def _lobe_sample_count(model: AbstractBRDF, d: _Data) -> Array:
     return jnp.where(jnp.isfinite(peak) & (peak > 0), jnp.sum(inside), -1)
 
 
+def _bound_flags(cfg: _Config, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(at lower bound, at upper bound), each (B, P), for the fitted x (B, P): within
+    AT_BOUND of the range's span (unbounded above: of max(1, |x|) over the slot)."""
+    lo = np.zeros(x.shape, bool)
+    hi = np.zeros(x.shape, bool)
+    for s in cfg.slots:
+        p = s.param
+        v = x[:, s.start : s.start + s.size]
+        if p.bounded_above:
+            span = np.full((x.shape[0], 1), p.upper - p.lower)
+        else:
+            span = np.maximum(1.0, np.max(np.abs(v), axis=1, keepdims=True))
+        lo[:, s.start : s.start + s.size] = v - p.lower <= AT_BOUND * span
+        if p.bounded_above:
+            hi[:, s.start : s.start + s.size] = ~lo[:, s.start : s.start + s.size] & (
+                p.upper - v <= AT_BOUND * span)
+    return lo, hi
+
+
 def _diagnose(prob: _Problem, x: np.ndarray, ident: np.ndarray, se: np.ndarray,
-              lobe_samples: int, n_grazing: int) -> list:
+              lobe_samples: int, n_grazing: int, at_lo=None, at_hi=None) -> list:
     """Notes on a fit: parameters at a bound, undetermined parameters, a lobe narrower than
     the sampling, a poorly constrained Fresnel term (``n_grazing`` fitted samples beyond
-    GRAZING_DEG)."""
+    GRAZING_DEG). ``at_lo``, ``at_hi``: this fit's rows of :func:`_bound_flags`."""
     notes = []
-    for s in prob.cfg.slots:
-        p = s.param
-        v = x[s.start : s.start + s.size]
-        span = (p.upper - p.lower) if p.bounded_above else max(1.0, float(np.max(np.abs(v))))
-        lab = prob.labels[s.start : s.start + s.size]
-        for lbl, vi in zip(lab, v, strict=True):
-            if vi - p.lower <= AT_BOUND * span:
+    if at_lo is None:
+        at_lo, at_hi = (a[0] for a in _bound_flags(prob.cfg, x[None]))
+    if at_lo.any() or at_hi.any():
+        params = [s.param for s in prob.cfg.slots for _ in range(s.size)]
+        for lbl, p, lo, hi in zip(prob.labels, params, at_lo, at_hi, strict=True):
+            if lo:
                 notes.append(f"{lbl} is at its lower bound {p.lower:g}")
-            elif p.bounded_above and p.upper - vi <= AT_BOUND * span:
+            elif hi:
                 notes.append(f"{lbl} is at its upper bound {p.upper:g}")
     bad = [lbl for lbl, ok in zip(prob.labels, ident, strict=True) if not ok]
     if bad:
@@ -793,19 +811,22 @@ def _results_from(prob: _Problem, out: dict, wall: float, masks, ys, sigmas, cos
     n_grazing = grazing.sum(axis=1)
     residuals = np.where(masks, r, np.nan)[:, : prob.n_orig]
     base_params = prob.base.params()  # fixed parameters included; slots replaced below
+    zero_se = {k: (np.zeros_like(v) if np.ndim(v) else 0.0) for k, v in base_params.items()}
+    at_lo, at_hi = _bound_flags(cfg, x)
     names = [s.name for s in cfg.slots]
     results = []
     for i in range(b):
         xi = x[i]
         params = dict(base_params)
-        stderr = {k: (np.zeros_like(v) if np.ndim(v) else 0.0) for k, v in params.items()}
+        stderr = dict(zero_se)
         for s in cfg.slots:
             seg = slice(s.start, s.start + s.size)
             params[s.name] = xi[seg].copy() if s.channelled else float(xi[s.start])
             stderr[s.name] = se[i, seg].copy() if s.channelled else float(se[i, s.start])
         code = int(codes[i])
         converged = bool(code == 0 and finite[i])
-        notes = _diagnose(prob, xi, ident[i], se[i], int(lobe[i]), int(n_grazing[i]))
+        notes = _diagnose(prob, xi, ident[i], se[i], int(lobe[i]), int(n_grazing[i]),
+                          at_lo[i], at_hi[i])
         if converged:
             msg = (f"converged after {steps[i]} steps (parameter changes below "
                    f"rtol={cfg.rtol:g})")
