@@ -233,19 +233,22 @@ def jacobian_eval_time(meas, repeats: int) -> float:
     """Seconds of one jitted residual + exact Jacobian at the fit's data size: the
     residual r and the fit's own Jacobian products JᵀJ, Jᵀr (forward mode), from the very
     function its LM solver evaluates once per step (``_fit_solver._solver_fn``)."""
+    import equinox as eqx
     import jax
 
     import brdffit._fit_solver as S  # noqa: N812
 
     prob = fit_problem(meas)
     cfg, base, d = prob.cfg, prob.base, prob.data
-    ev = jax.jit(lambda u: S._solver_fn(cfg, base, d)(u, None))
+    # model and data as arguments, as the fit program has them (closed over, they would be
+    # compiled in as constants)
+    ev = eqx.filter_jit(lambda u, base, d: S._solver_fn(cfg, base, d)(u, None))
     u = jax.numpy.zeros(cfg.n_free)
-    jax.block_until_ready(ev(u))
+    jax.block_until_ready(ev(u, base, d))
     ts = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        jax.block_until_ready(ev(u + 1e-3 * len(ts)))
+        jax.block_until_ready(ev(u + 1e-3 * len(ts), base, d))
         ts.append(time.perf_counter() - t0)
     return statistics.median(ts)
 
