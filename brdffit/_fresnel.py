@@ -49,6 +49,44 @@ def fresnel_dielectric(cos_theta_i: ArrayLike, eta: ArrayLike) -> Array:
     return 0.5 * (r_s + r_p)
 
 
+def fresnel_dielectric_and_slope(cos_theta_i: ArrayLike, eta: ArrayLike) -> tuple[Array, Array]:
+    """(R, ∂R/∂η) of :func:`fresnel_dielectric`, the derivative in closed form (the fitter's
+    Jacobian, :meth:`AbstractMicrofacetBRDF.lobe_partials`).
+
+    With q = η cosθt and ∂cosθt/∂η = sin²θt/(η cosθt):
+    ∂r_s/∂η = −2 cosθi ∂q/∂η / (cosθi + q)², ∂r_p/∂η = 2 cosθi (cosθt − η ∂cosθt/∂η) /
+    (η cosθi + cosθt)², ∂R/∂η = r_s ∂r_s/∂η + r_p ∂r_p/∂η; 0 under total internal
+    reflection. Light from inside (cos θi < 0) sees 1/η: the chain rule gives −1/η².
+    Equal to the forward-mode derivative of :func:`fresnel_dielectric` to rounding.
+    """
+    cos_i = jnp.asarray(cos_theta_i)
+    eta = jnp.asarray(eta, dtype=jnp.result_type(cos_i, float))
+    inside = cos_i < 0
+    deta = jnp.where(inside, -1.0 / (eta * eta), 1.0)  # d(η seen)/dη
+    eta = jnp.where(inside, 1.0 / eta, eta)
+    cos_i = jnp.clip(jnp.abs(cos_i), 0.0, 1.0)
+    sin2_t = (1.0 - cos_i**2) / eta**2
+    tir = sin2_t >= 1.0
+    cos_t = safe_sqrt(1.0 - sin2_t)
+    dcos_t = jnp.where(cos_t > 0, sin2_t / (eta * jnp.where(cos_t > 0, cos_t, 1.0)), 0.0)
+    q = eta * cos_t
+    dq = cos_t + eta * dcos_t
+    den_s = cos_i + q
+    den_p = eta * cos_i + cos_t
+    ok_s = den_s > EPS_DENOM
+    ok_p = den_p > EPS_DENOM
+    den_s = jnp.where(ok_s, den_s, EPS_DENOM)
+    den_p = jnp.where(ok_p, den_p, EPS_DENOM)
+    r_s = (cos_i - q) / den_s
+    r_p = (eta * cos_i - cos_t) / den_p
+    dr_s = jnp.where(ok_s, -2.0 * cos_i * dq / (den_s * den_s), -dq / den_s)
+    dr_p = jnp.where(ok_p, 2.0 * cos_i * (cos_t - eta * dcos_t) / (den_p * den_p),
+                     (cos_i - dcos_t) / den_p)
+    R = jnp.where(tir, 1.0, 0.5 * (r_s * r_s + r_p * r_p))
+    dR = jnp.where(tir, 0.0, r_s * dr_s + r_p * dr_p) * deta
+    return R, dR
+
+
 def fresnel_conductor(cos_theta_i: ArrayLike, eta: ArrayLike, k: ArrayLike) -> Array:
     """Exact unpolarised reflectance of a conductor with complex index η + iκ.
 

@@ -33,6 +33,17 @@ def beckmann_d(cos_theta_h: ArrayLike, m: ArrayLike) -> Array:
     return jnp.where(valid, d, 0.0)
 
 
+def beckmann_d_and_slope(cos_theta_h: ArrayLike, m: ArrayLike) -> tuple[Array, Array]:
+    """(D, ∂D/∂m) of :func:`beckmann_d`: ∂D/∂m = D (2 tan²θh/m³ − 2/m)."""
+    c = jnp.asarray(cos_theta_h)
+    m = jnp.asarray(m)
+    c_safe = jnp.where(c > EPS_COS, c, 1.0)
+    c2 = c_safe * c_safe
+    tan2 = (1.0 - c2) / c2
+    d = beckmann_d(c, m)
+    return d, d * (2.0 * tan2 / (m * m) - 2.0) / m
+
+
 def gaussian_normalization(sigma: ArrayLike) -> Array:
     """Z(σ) = ∫_H exp(−(θh/σ)²) cosθh dω = π σ ∫_0^{π/(2σ)} exp(−t²) sin(2σt) dt.
 

@@ -155,3 +155,58 @@ def test_small_spd_solve(n):
     if n <= 8:
         bad = -np.eye(n)[None]
         assert np.all(np.isnan(np.asarray(spd_solve(jnp.asarray(bad), jnp.ones((1, n))))))
+
+
+def test_closed_form_fresnel_and_beckmann_slopes_equal_forward_mode():
+    from brdffit._fresnel import fresnel_dielectric, fresnel_dielectric_and_slope
+    from brdffit._microfacet import beckmann_d, beckmann_d_and_slope
+
+    cos = jnp.concatenate([jnp.linspace(-1.0, 1.0, 401), jnp.array([0.0, 1e-12, -1e-12])])
+    for eta in (1.0 + 1e-9, 1.01, 1.05, 1.5, 2.4, 4.0):
+        e = jnp.full_like(cos, eta)
+        r, dr = fresnel_dielectric_and_slope(cos, e)
+        r0, dr0 = jax.jvp(lambda e: fresnel_dielectric(cos, e), (e,), (jnp.ones_like(e),))
+        np.testing.assert_array_equal(np.asarray(r), np.asarray(r0))
+        assert np.all(np.isfinite(np.asarray(dr)))
+        # η → 1 at grazing incidence is 0/0-like: both forms round differently there
+        tol = (1e-9, 1e-13) if eta > 1.001 else (1e-6, 1e-6)
+        np.testing.assert_allclose(np.asarray(dr), np.asarray(dr0), rtol=tol[0], atol=tol[1])
+    ch = jnp.concatenate([jnp.linspace(0.0, 1.0, 401), jnp.array([1e-10, -0.3])])
+    for m in (0.02, 0.25, 1.4):
+        mm = jnp.full_like(ch, m)
+        d, dd = beckmann_d_and_slope(ch, mm)
+        d0, dd0 = jax.jvp(lambda m: beckmann_d(ch, m), (mm,), (jnp.ones_like(mm),))
+        np.testing.assert_array_equal(np.asarray(d), np.asarray(d0))
+        np.testing.assert_allclose(np.asarray(dd), np.asarray(dd0), rtol=1e-12,
+                                   atol=1e-12 * float(jnp.max(jnp.abs(dd0))))
+
+
+@pytest.mark.parametrize("channels,fixed", [(1, None), (3, None), (1, {"eta": 1.5}),
+                                            (3, {"kd": [0.3, 0.2, 0.1], "m": 0.2})])
+def test_closed_form_tangents_equal_forward_mode(channels, fixed, monkeypatch):
+    # Cook–Torrance's lobe has closed-form partials (lobe_partials); the fit's tangents from
+    # them equal forward mode through evaluate, for every slot layout, with samples at
+    # grazing angles, on the horizon (f = 0 there) and at back-scatter (h = n)
+    wi, wo = _directions(N, 7)
+    wi[:4] = [[0.6, 0.0, 0.8], [0.999, 0.0, 0.0447], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
+    wo[:4] = [[-0.6, 0.0, 0.8], [0.0, 0.999, 0.0447], [0.3, 0.2, 0.9], [0.0, 0.0, 1.0]]
+    wi /= np.linalg.norm(wi, axis=1, keepdims=True)
+    wo /= np.linalg.norm(wo, axis=1, keepdims=True)
+    y = np.full((N, channels), 0.2)
+    ch = ("brdf",) if channels == 1 else ("r", "g", "b")
+    meas = brdffit.Measurement(wi=wi, wo=wo, values=y, channels=ch)
+    prob = F._prepare(meas, "cook-torrance", loss="relative", fixed=fixed, init=None,
+                      starts=None, max_theta=None, weights=None, solver="lm", rtol=F.RTOL,
+                      atol=F.ATOL, max_steps=F.MAX_STEPS, subsample=F.SUBSAMPLE)
+    cfg, base, d = prob.cfg, prob.base, prob.data
+    model = F._model_from_u(cfg, base, jnp.asarray(np.linspace(-0.7, 0.5, cfg.n_free)))
+    assert S._lobe_slot_tangents(cfg, model, d) is not None  # the closed form is taken
+    f, T = S._slot_tangents(cfg, model, d)
+    monkeypatch.setattr(S, "_lobe_slot_tangents", lambda *a: None)  # forward mode
+    f0, T0 = S._slot_tangents(cfg, model, d)
+    np.testing.assert_allclose(np.asarray(f), np.asarray(f0), rtol=1e-15)  # to the last bit
+    assert len(T) == len(T0) == len(cfg.slots)
+    for t, t0 in zip(T, T0, strict=True):
+        assert t.shape == t0.shape
+        np.testing.assert_allclose(np.asarray(t), np.asarray(t0), rtol=1e-12,
+                                   atol=1e-13 * float(jnp.max(jnp.abs(t0))))

@@ -101,6 +101,12 @@ class AbstractLobeBRDF(AbstractBRDF):
     def lobe(self, g: Geometry) -> Array:
         """The specular lobe per unit ks (1/sr), one value per direction pair (no channel axis)."""
 
+    def lobe_partials(self, g: Geometry) -> tuple[Array, dict] | None:
+        """(lobe, {shape parameter: ∂lobe/∂parameter}) in closed form, or None (the default:
+        the fitter takes forward-mode derivatives of :meth:`evaluate`). Used for the fit's
+        Jacobian (``_fit_solver._slot_tangents``); must equal those derivatives."""
+        return None
+
     def evaluate(self, g: Geometry) -> Array:
         lobe = self.lobe(g)
         mask = above_horizon(g)

@@ -12,9 +12,9 @@ import equinox as eqx
 from jaxtyping import Array
 
 from .._constraints import Param
-from .._fresnel import fresnel_dielectric
+from .._fresnel import fresnel_dielectric, fresnel_dielectric_and_slope
 from .._geometry import Geometry
-from .._microfacet import beckmann_d, gaussian_d, v_cavity_g
+from .._microfacet import beckmann_d, beckmann_d_and_slope, gaussian_d, v_cavity_g
 from .base import AbstractLobeBRDF, as_param, clamp_cos
 from .lambert import KD
 from .phong import KS
@@ -39,6 +39,26 @@ class AbstractMicrofacetBRDF(AbstractLobeBRDF):
         G = v_cavity_g(g.cos_theta_h, g.cos_theta_i, g.cos_theta_o, g.cos_theta_d)
         # grazing: cos θi, cos θo → 0 (below the horizon the result is masked to 0)
         return F * D * G / (4.0 * clamp_cos(g.cos_theta_i) * clamp_cos(g.cos_theta_o))
+
+    def facet_distribution_partials(self, g: Geometry) -> tuple[Array, dict] | None:
+        """(D, {shape parameter: ∂D/∂parameter}) in closed form, or None (the fitter then
+        differentiates :meth:`facet_distribution` by forward mode)."""
+        return None
+
+    def lobe_partials(self, g: Geometry) -> tuple[Array, dict] | None:
+        """The lobe and its derivatives in its shape parameters, in closed form:
+        ∂L/∂η = ∂F/∂η · D G / (4 cosθi cosθo) (:func:`fresnel_dielectric_and_slope`) and
+        ∂L/∂p = F ∂D/∂p G / (4 cosθi cosθo) for D's parameters p; None when D has none."""
+        dist = self.facet_distribution_partials(g)
+        if dist is None:
+            return None
+        D, dD = dist
+        F, dF = fresnel_dielectric_and_slope(g.cos_theta_d, self.eta)
+        G = v_cavity_g(g.cos_theta_h, g.cos_theta_i, g.cos_theta_o, g.cos_theta_d)
+        den = 4.0 * clamp_cos(g.cos_theta_i) * clamp_cos(g.cos_theta_o)
+        partials = {name: F * v * G / den for name, v in dD.items()}
+        partials["eta"] = dF * D * G / den
+        return F * D * G / den, partials
 
 
 class TorranceSparrow(AbstractMicrofacetBRDF):
@@ -109,3 +129,7 @@ class CookTorrance(AbstractMicrofacetBRDF):
 
     def facet_distribution(self, g: Geometry) -> Array:
         return beckmann_d(g.cos_theta_h, self.m)
+
+    def facet_distribution_partials(self, g: Geometry) -> tuple[Array, dict]:
+        D, dD = beckmann_d_and_slope(g.cos_theta_h, self.m)
+        return D, {"m": dD}
