@@ -72,7 +72,8 @@ def _slot_tangents(cfg: _Config, model: AbstractBRDF, d: _Data):
 
 def _lobe_slot_tangents(cfg: _Config, model: AbstractBRDF, d: _Data):
     """:func:`_slot_tangents` in closed form for a lobe model whose lobe has closed-form
-    shape derivatives (:meth:`AbstractLobeBRDF.lobe_partials`; Cook–Torrance): with
+    shape derivatives (:meth:`AbstractLobeBRDF.lobe_partials`: Cook–Torrance,
+    Torrance–Sparrow): with
     f = kd/π + ks·L above the horizon (0 below), ∂f/∂kd = 1/π, ∂f/∂ks = L and
     ∂f/∂p = ks ∂L/∂p. None otherwise (forward mode then). Measured, the normal equations
     of 10³ samples × 64 lanes: 23–25 → 16–18 µs per lane (the forward-mode tangents of

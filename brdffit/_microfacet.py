@@ -4,6 +4,7 @@ Distributions D(h) are normalised so that ∫_H D(h) cosθh dω_h = 1 (the proje
 area equals the macro-surface area), the convention of Walter et al. (2007).
 """
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike
@@ -68,6 +69,16 @@ def gaussian_d(theta_h: ArrayLike, sigma: ArrayLike) -> Array:
     theta_h = jnp.asarray(theta_h)
     sigma = jnp.asarray(sigma)
     return jnp.exp(-((theta_h / sigma) ** 2)) / gaussian_normalization(sigma)
+
+
+def gaussian_d_and_slope(theta_h: ArrayLike, sigma: ArrayLike) -> tuple[Array, Array]:
+    """(D, ∂D/∂σ) of :func:`gaussian_d`: ∂D/∂σ = D (2θh²/σ³ − Z'(σ)/Z(σ)), Z' by forward
+    mode through the (scalar) quadrature of :func:`gaussian_normalization`."""
+    theta_h = jnp.asarray(theta_h)
+    sigma = jnp.asarray(sigma)
+    z, dz = jax.jvp(gaussian_normalization, (sigma,), (jnp.ones_like(sigma),))
+    d = jnp.exp(-((theta_h / sigma) ** 2)) / z
+    return d, d * (2.0 * theta_h * theta_h / (sigma * sigma * sigma) - dz / z)
 
 
 def v_cavity_g(

@@ -157,9 +157,14 @@ def test_small_spd_solve(n):
         assert np.all(np.isnan(np.asarray(spd_solve(jnp.asarray(bad), jnp.ones((1, n))))))
 
 
-def test_closed_form_fresnel_and_beckmann_slopes_equal_forward_mode():
+def test_closed_form_fresnel_and_facet_slopes_equal_forward_mode():
     from brdffit._fresnel import fresnel_dielectric, fresnel_dielectric_and_slope
-    from brdffit._microfacet import beckmann_d, beckmann_d_and_slope
+    from brdffit._microfacet import (
+        beckmann_d,
+        beckmann_d_and_slope,
+        gaussian_d,
+        gaussian_d_and_slope,
+    )
 
     cos = jnp.concatenate([jnp.linspace(-1.0, 1.0, 401), jnp.array([0.0, 1e-12, -1e-12])])
     for eta in (1.0 + 1e-9, 1.01, 1.05, 1.5, 2.4, 4.0):
@@ -171,6 +176,14 @@ def test_closed_form_fresnel_and_beckmann_slopes_equal_forward_mode():
         # η → 1 at grazing incidence is 0/0-like: both forms round differently there
         tol = (1e-9, 1e-13) if eta > 1.001 else (1e-6, 1e-6)
         np.testing.assert_allclose(np.asarray(dr), np.asarray(dr0), rtol=tol[0], atol=tol[1])
+    th = jnp.linspace(0.0, jnp.pi / 2, 301)
+    for sigma in (0.01, 0.2, 1.4):
+        sg = jnp.full_like(th, sigma)
+        d, dd = gaussian_d_and_slope(th, sg)
+        d0, dd0 = jax.jvp(lambda s: gaussian_d(th, s), (sg,), (jnp.ones_like(sg),))
+        np.testing.assert_array_equal(np.asarray(d), np.asarray(d0))
+        np.testing.assert_allclose(np.asarray(dd), np.asarray(dd0), rtol=1e-12,
+                                   atol=1e-12 * float(jnp.max(jnp.abs(dd0))))
     ch = jnp.concatenate([jnp.linspace(0.0, 1.0, 401), jnp.array([1e-10, -0.3])])
     for m in (0.02, 0.25, 1.4):
         mm = jnp.full_like(ch, m)
@@ -181,10 +194,13 @@ def test_closed_form_fresnel_and_beckmann_slopes_equal_forward_mode():
                                    atol=1e-12 * float(jnp.max(jnp.abs(dd0))))
 
 
-@pytest.mark.parametrize("channels,fixed", [(1, None), (3, None), (1, {"eta": 1.5}),
-                                            (3, {"kd": [0.3, 0.2, 0.1], "m": 0.2})])
-def test_closed_form_tangents_equal_forward_mode(channels, fixed, monkeypatch):
-    # Cook–Torrance's lobe has closed-form partials (lobe_partials); the fit's tangents from
+@pytest.mark.parametrize("model,channels,fixed", [
+    ("cook-torrance", 1, None), ("cook-torrance", 3, None), ("cook-torrance", 1, {"eta": 1.5}),
+    ("cook-torrance", 3, {"kd": [0.3, 0.2, 0.1], "m": 0.2}), ("torrance-sparrow", 1, None),
+    ("torrance-sparrow", 3, {"eta": 1.4}),
+])
+def test_closed_form_tangents_equal_forward_mode(model, channels, fixed, monkeypatch):
+    # The microfacet lobes have closed-form partials (lobe_partials); the fit's tangents from
     # them equal forward mode through evaluate, for every slot layout, with samples at
     # grazing angles, on the horizon (f = 0 there) and at back-scatter (h = n)
     wi, wo = _directions(N, 7)
@@ -195,7 +211,7 @@ def test_closed_form_tangents_equal_forward_mode(channels, fixed, monkeypatch):
     y = np.full((N, channels), 0.2)
     ch = ("brdf",) if channels == 1 else ("r", "g", "b")
     meas = brdffit.Measurement(wi=wi, wo=wo, values=y, channels=ch)
-    prob = F._prepare(meas, "cook-torrance", loss="relative", fixed=fixed, init=None,
+    prob = F._prepare(meas, model, loss="relative", fixed=fixed, init=None,
                       starts=None, max_theta=None, weights=None, solver="lm", rtol=F.RTOL,
                       atol=F.ATOL, max_steps=F.MAX_STEPS, subsample=F.SUBSAMPLE)
     cfg, base, d = prob.cfg, prob.base, prob.data

@@ -14,7 +14,13 @@ from jaxtyping import Array
 from .._constraints import Param
 from .._fresnel import fresnel_dielectric, fresnel_dielectric_and_slope
 from .._geometry import Geometry
-from .._microfacet import beckmann_d, beckmann_d_and_slope, gaussian_d, v_cavity_g
+from .._microfacet import (
+    beckmann_d,
+    beckmann_d_and_slope,
+    gaussian_d,
+    gaussian_d_and_slope,
+    v_cavity_g,
+)
 from .base import AbstractLobeBRDF, as_param, clamp_cos
 from .lambert import KD
 from .phong import KS
@@ -94,6 +100,10 @@ class TorranceSparrow(AbstractMicrofacetBRDF):
 
     def facet_distribution(self, g: Geometry) -> Array:
         return gaussian_d(g.theta_h, self.sigma)
+
+    def facet_distribution_partials(self, g: Geometry) -> tuple[Array, dict]:
+        D, dD = gaussian_d_and_slope(g.theta_h, self.sigma)
+        return D, {"sigma": dD}
 
 
 class CookTorrance(AbstractMicrofacetBRDF):
