@@ -624,11 +624,12 @@ def _prepare(
     )
     sigma = measurement.sigma
     rows = _subsample_rows(mask, n_sub) if n_sub < n else None
+    cos_i = np.ascontiguousarray(measurement.wi[:, 2])  # a copy (a column of wi), made once
     # One transfer for all arrays (measured at 10⁵ samples: 1.3 ms instead of 4.1 ms).
     wi, wo, y_d, sigma_d, cos_i_d, w_d, mask_d, rows_d = jax.device_put((
         measurement.wi, measurement.wo, np.where(mask, y, 1.0),
         np.where(mask, sigma, 1.0) if sigma is not None else np.ones_like(y),
-        measurement.wi[:, 2].copy(), w, mask, rows))
+        cos_i, w, mask, rows))
     # Deferred: the fit program computes it (one compiled program less; small data only).
     if defer_geometry is None:
         defer_geometry = n <= DEFER_GEOMETRY_N
@@ -638,7 +639,7 @@ def _prepare(
         cfg=cfg, base=base, data=data, mask=mask, y=y, sigma=sigma, grid_u=grid_u,
         extra_u=extra_u, fixed={k: vals[k] for k in fixed_d}, channels=measurement.channels,
         labels=labels, loss=loss_obj, n_starts=len(extra) + max(n_grid, 0),
-        cos_i=measurement.wi[:, 2].copy(), cos_o=measurement.wo[:, 2].copy(), n_orig=n_orig,
+        cos_i=cos_i, cos_o=np.ascontiguousarray(measurement.wo[:, 2]), n_orig=n_orig,
         wi=wi if defer_geometry else None, wo=wo if defer_geometry else None,
         sub_rows=rows_d,
     )
