@@ -177,21 +177,16 @@ def test_closed_form_fresnel_and_facet_slopes_equal_forward_mode():
         tol = (1e-9, 1e-13) if eta > 1.001 else (1e-6, 1e-6)
         np.testing.assert_allclose(np.asarray(dr), np.asarray(dr0), rtol=tol[0], atol=tol[1])
     th = jnp.linspace(0.0, jnp.pi / 2, 301)
-    for sigma in (0.01, 0.2, 1.4):
-        sg = jnp.full_like(th, sigma)
-        d, dd = gaussian_d_and_slope(th, sg)
-        d0, dd0 = jax.jvp(lambda s: gaussian_d(th, s), (sg,), (jnp.ones_like(sg),))
-        np.testing.assert_array_equal(np.asarray(d), np.asarray(d0))
-        np.testing.assert_allclose(np.asarray(dd), np.asarray(dd0), rtol=1e-12,
-                                   atol=1e-12 * float(jnp.max(jnp.abs(dd0))))
     ch = jnp.concatenate([jnp.linspace(0.0, 1.0, 401), jnp.array([1e-10, -0.3])])
-    for m in (0.02, 0.25, 1.4):
-        mm = jnp.full_like(ch, m)
-        d, dd = beckmann_d_and_slope(ch, mm)
-        d0, dd0 = jax.jvp(lambda m: beckmann_d(ch, m), (mm,), (jnp.ones_like(mm),))
-        np.testing.assert_array_equal(np.asarray(d), np.asarray(d0))
-        np.testing.assert_allclose(np.asarray(dd), np.asarray(dd0), rtol=1e-12,
-                                   atol=1e-12 * float(jnp.max(jnp.abs(dd0))))
+    for closed, plain, x, values in ((gaussian_d_and_slope, gaussian_d, th, (0.01, 0.2, 1.4)),
+                                     (beckmann_d_and_slope, beckmann_d, ch, (0.02, 0.25, 1.4))):
+        for v in values:
+            p = jnp.full_like(x, v)
+            d, dd = closed(x, p)
+            d0, dd0 = jax.jvp(lambda p, plain=plain, x=x: plain(x, p), (p,), (jnp.ones_like(p),))
+            np.testing.assert_array_equal(np.asarray(d), np.asarray(d0))
+            np.testing.assert_allclose(np.asarray(dd), np.asarray(dd0), rtol=1e-12,
+                                       atol=1e-12 * float(jnp.max(jnp.abs(dd0))))
 
 
 @pytest.mark.parametrize("model,channels,fixed", [
