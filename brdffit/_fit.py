@@ -82,7 +82,6 @@ from ._fit_problem import (
     _u_to_x,
 )
 from ._fit_solver import _normal_equations, _solve, _solve_pool
-from ._fit_solver import _NormalEquations as _NormalEquations  # re-exported (benchmarks)
 from ._fit_start import (
     _exact_quadratic,
     _grid_columns,

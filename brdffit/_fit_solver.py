@@ -196,10 +196,10 @@ class _NormalDampedNewtonDescent(optx.AbstractDescent):
 
     optimistix's ``DampedNewtonDescent`` materialises the N×P Jacobian from the
     linearisation for every trust-region trial (accepted or rejected) and solves the
-    (N+P)×P augmented system. Here ``query`` (accepted points only) takes JᵀJ and Jᵀr —
-    ``given`` by the solver, which evaluated them with the point's residuals, else
-    evaluated (:func:`_normal_equations`: streamed over blocks, J never stored) — and every
-    trial step — also after a rejection — is the P×P Cholesky solve
+    (N+P)×P augmented system. Here ``query`` (accepted points only) takes JᵀJ and Jᵀr
+    ``given`` by the solver, which evaluated them with the point's residuals
+    (:func:`_solver_fn`: streamed over blocks, J never stored), and every trial step — also
+    after a rejection — is the P×P Cholesky solve
 
         (JᵀJ + λ I) δ = −Jᵀr,   λ = s/step_size,  s = trace(JᵀJ)/P
 
@@ -208,16 +208,18 @@ class _NormalDampedNewtonDescent(optx.AbstractDescent):
     *Numerical Optimization* §10.3).
     """
 
-    normal: _NormalEquations
-    given: tuple | None = None  # (JᵀJ, Jᵀr) at the point queried, already evaluated
+    given: tuple | None = None  # (JᵀJ, Jᵀr) at the point queried (set by the solver's step)
 
     def init(self, y, f_info_struct):
         p = y.shape[0]
         return _NormalState(jnp.zeros((p, p), y.dtype), jnp.zeros((p,), y.dtype))
 
     def query(self, y, f_info, state):
-        del f_info
-        return _NormalState(*(self.given if self.given is not None else self.normal(y)))
+        del y, f_info
+        if self.given is None:
+            raise TypeError("_NormalDampedNewtonDescent is queried by _NormalLevenbergMarquardt "
+                            "only, which gives it the normal equations")
+        return _NormalState(*self.given)
 
     def step(self, step_size, state):
         tiny = jnp.finfo(step_size.dtype).eps
@@ -311,7 +313,7 @@ class _NormalLevenbergMarquardt(optx.AbstractGaussNewton):
         r_eval, normal_eval = fn(state.y_eval, args)
         ds = state.descent_state
         search = _TrustRegion(high_cutoff=self.search.high_cutoff, jtj=ds.jtj, jtr=ds.jtr)
-        descent = _NormalDampedNewtonDescent(self.descent.normal, given=normal_eval)
+        descent = _NormalDampedNewtonDescent(given=normal_eval)
         bound = _NormalLevenbergMarquardt(rtol=self.rtol, atol=self.atol, descent=descent,
                                           norm=self.norm, search=search, verbose=self.verbose)
 
@@ -331,9 +333,9 @@ class _NormalLevenbergMarquardt(optx.AbstractGaussNewton):
         return y, state, aux
 
 
-def _make_solver(cfg: _Config, base: AbstractBRDF, d: _Data):
+def _make_solver(cfg: _Config):
     if cfg.solver == "lm":
-        descent = _NormalDampedNewtonDescent(_NormalEquations(cfg, base, d))
+        descent = _NormalDampedNewtonDescent()
         return _NormalLevenbergMarquardt(rtol=cfg.rtol, atol=cfg.atol, descent=descent)
     if cfg.solver == "gauss-newton":
         return optx.GaussNewton(rtol=cfg.rtol, atol=cfg.atol)
@@ -385,7 +387,7 @@ def _solve(cfg: _Config, base: AbstractBRDF, d: _Data, u0: Array, with_jtj: bool
     if cfg.n_free == 0:
         return u0, jnp.array(0, dtype=jnp.int32), jnp.array(0)
     assert not with_jtj or cfg.solver == "lm"
-    sol = optx.least_squares(_solver_fn(cfg, base, d), _make_solver(cfg, base, d), u0,
+    sol = optx.least_squares(_solver_fn(cfg, base, d), _make_solver(cfg), u0,
                              has_aux=True, max_steps=cfg.max_steps, throw=False)
     out = sol.value, jnp.asarray(sol.result._value, dtype=jnp.int32), sol.stats["num_steps"]
     if with_jtj:
@@ -436,10 +438,10 @@ def _solve_pool(cfg: _Config, base: AbstractBRDF, batch: _Data, u0: Array, lanes
                   if cfg.solver == "lm" else None)
 
     def init_lane(d, u):
-        return _make_solver(cfg, base, d).init(fn, u, d, options, f_struct, aux_struct, tags)
+        return _make_solver(cfg).init(fn, u, d, options, f_struct, aux_struct, tags)
 
     def step_lane(d, u, state):
-        solver = _make_solver(cfg, base, d)
+        solver = _make_solver(cfg)
         u_new, state_new, _ = solver.step(fn, u, d, options, state, tags)
         term, res = solver.terminate(fn, u, d, options, state_new, tags)
         res = optx.RESULTS.where(jnp.all(jnp.isfinite(u)), res, optx.RESULTS.nonfinite)
