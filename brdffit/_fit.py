@@ -221,7 +221,8 @@ def _finish(cfg: _Config, base: AbstractBRDF, d: _Data, u_f, ok_f, H_u, res_f, s
     """The program's outputs at the solution ``u_f``: values, residuals, JᵀJ w.r.t. the
     physical parameters (from the solver's ``H_u`` where usable), cost, lobe samples.
 
-    ``direct=False`` (a batch deciding for a whole chunk, :func:`_finish_chunk`): where
+    ``direct=False`` (a batch deciding for a whole chunk, ``finish_chunk`` in
+    :func:`_program_many`): where
     ``H_u`` is not usable, "H" is left as is and "h_usable" says so.
     """
     loss = LOSSES[cfg.loss]
@@ -330,6 +331,12 @@ def _program_geometry(cfg: _Config, base, d: _Data, grid_u, extra_u, wi, wo, sub
 
 
 @eqx.filter_jit
+def _pooled(cfg: _Config, lanes: int) -> bool:
+    """Whether fit_many solves a batch in the pool of lanes: one-stage items (starts on all
+    samples) with a free parameter, and lanes > 0."""
+    return lanes > 0 and cfg.n_sub >= cfg.n_total and cfg.n_free > 0
+
+
 def _program_many(cfg: _Config, base, shared, batched, grid_u, extra_u, chunk: int,
                   lanes: int = 0):
     """The same program over a batch.
@@ -349,7 +356,7 @@ def _program_many(cfg: _Config, base, shared, batched, grid_u, extra_u, chunk: i
         cos_i = shared["cos_i"] if cfg.shared_geometry else item["cos_i"]
         return _Data(g, item["y"], item["sigma"], cos_i, item["weight"], item["mask"])
 
-    if lanes <= 0 or cfg.n_sub < cfg.n_total or cfg.n_free == 0:
+    if not _pooled(cfg, lanes):
         def one(item):
             return _program_body(cfg, base, item_data(item), grid_u, extra_u, columns,
                                  item.get("rows"))
@@ -371,7 +378,7 @@ def _program_many(cfg: _Config, base, shared, batched, grid_u, extra_u, chunk: i
                  batched["weight"], batched["mask"])
     u, res, steps, jtj = _solve_pool(cfg, base, pool, u0.reshape(b * n_st, p), lanes,
                                      per_item_geometry=not cfg.shared_geometry, group=n_st)
-    keep_jtj = cfg.solver == "lm" and cfg.n_free > 0
+    keep_jtj = cfg.solver == "lm"  # the pool has a free parameter (_pooled)
 
     def finish(a):
         item, u0_i, u_i, res_i, steps_i, jtj_i = a
@@ -713,13 +720,12 @@ def _bound_flags(cfg: _Config, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _diagnose(prob: _Problem, x: np.ndarray, ident: np.ndarray, se: np.ndarray,
-              lobe_samples: int, n_grazing: int, at_lo=None, at_hi=None) -> list:
+              lobe_samples: int, n_grazing: int, at_lo: np.ndarray,
+              at_hi: np.ndarray) -> list:
     """Notes on a fit: parameters at a bound, undetermined parameters, a lobe narrower than
     the sampling, a poorly constrained Fresnel term (``n_grazing`` fitted samples beyond
     GRAZING_DEG). ``at_lo``, ``at_hi``: this fit's rows of :func:`_bound_flags`."""
     notes = []
-    if at_lo is None:
-        at_lo, at_hi = (a[0] for a in _bound_flags(prob.cfg, x[None]))
     if at_lo.any() or at_hi.any():
         params = [s.param for s in prob.cfg.slots for _ in range(s.size)]
         for lbl, p, lo, hi in zip(prob.labels, params, at_lo, at_hi, strict=True):
@@ -1048,17 +1054,14 @@ def fit_many(
     FitResult per item, in order; ``wall_time_s`` of each is the batch's time divided by
     its size.
     """
-    if isinstance(lanes, bool) or not isinstance(lanes, (int, np.integer)) or lanes < 0:
-        raise ValueError(f"lanes must be a whole number ≥ 0, got {lanes!r}")
-    if (isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer))
-            or chunk_size < 1):
-        raise ValueError(f"chunk_size must be a whole number ≥ 1, got {chunk_size!r}")
     if workers is None:
         import os
 
         workers = max(1, min(MAX_WORKERS, os.cpu_count() or 1))
-    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
-        raise ValueError(f"workers must be a whole number ≥ 1, got {workers!r}")
+    for name, value, least in (("lanes", lanes, 0), ("chunk_size", chunk_size, 1),
+                               ("workers", workers, 1)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+            raise ValueError(f"{name} must be a whole number ≥ {least}, got {value!r}")
     if options.get("per_channel"):
         raise ValueError("fit_many does not take per_channel=True; split channels first")
     options.pop("per_channel", None)
@@ -1119,8 +1122,7 @@ def _run_many(cfg: _Config, prob: _Problem, shared_d: dict, batched: dict, chunk
     once for concurrent first calls.
     """
     b = batched["y"].shape[0]
-    pooled = lanes > 0 and cfg.n_sub >= cfg.n_total and cfg.n_free > 0
-    parts = min(workers, b // lanes) if pooled else 1
+    parts = min(workers, b // lanes) if _pooled(cfg, lanes) else 1
 
     def run(part: dict) -> dict:
         out = _program_many(cfg, prob.base, shared_d, part, prob.grid_u, prob.extra_u,

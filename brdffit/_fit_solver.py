@@ -186,6 +186,11 @@ class _NormalEquations(eqx.Module):
 
 
 # --- optimistix solver --------------------------------------------------------------------
+def _mean_curvature(jtj: Array) -> Array:
+    """s = trace(JᵀJ)/P: the scale of the LM damping and of the ridge (NORMAL_RIDGE · s)."""
+    return jnp.trace(jtj) / jtj.shape[0]
+
+
 class _NormalState(eqx.Module):
     jtj: Array  # (P, P) JᵀJ at the last accepted point
     jtr: Array  # (P,) Jᵀr there
@@ -225,7 +230,7 @@ class _NormalDampedNewtonDescent(optx.AbstractDescent):
         tiny = jnp.finfo(step_size.dtype).eps
         pred = step_size > tiny
         p = state.jtr.shape[0]
-        scale = jnp.trace(state.jtj) / p  # λ relative to the mean curvature
+        scale = _mean_curvature(state.jtj)  # λ relative to the mean curvature
         lm = jnp.where(pred, scale / jnp.where(pred, step_size, 1.0),
                        jnp.finfo(step_size.dtype).max)
         A = state.jtj + (lm + NORMAL_RIDGE * scale + tiny * tiny) * jnp.eye(p)
@@ -261,8 +266,11 @@ class _TrustRegion(optx.ClassicalTrustRegion):
         return type(super().init(y, None))(step_size=jnp.array(TRUST_INITIAL_SIZE))
 
     def predict_reduction(self, y_diff, f_info):
+        # Always bound to the normal equations by _NormalLevenbergMarquardt.step: the
+        # linearisation in f_info is of the stop_gradient residual (_solver_fn), zero.
+        del f_info
         if self.jtj is None:
-            return super().predict_reduction(y_diff, f_info)
+            raise TypeError("_TrustRegion predicts reductions from given normal equations only")
         return y_diff @ self.jtr + 0.5 * (y_diff @ (self.jtj @ y_diff))
 
     def step(self, first_step, y, y_eval, f_info, f_eval_info, state):
@@ -324,8 +332,7 @@ class _NormalLevenbergMarquardt(optx.AbstractGaussNewton):
         y, state, aux = super(_NormalLevenbergMarquardt, bound).step(evaluated, y, args,
                                                                      options, state, tags)
         ds = state.descent_state  # normal equations at y, the last accepted point
-        p = ds.jtr.shape[0]
-        ridge = NORMAL_RIDGE * jnp.trace(ds.jtj) / p * jnp.eye(p)
+        ridge = NORMAL_RIDGE * _mean_curvature(ds.jtj) * jnp.eye(ds.jtr.shape[0])
         delta = spd_solve(ds.jtj + ridge, ds.jtr)  # NaN if not positive definite: no stop
         small = self.norm(jnp.abs(delta) / (self.atol + self.rtol * jnp.abs(y))) < 1
         fresh = state.num_steps_since_acceptance == 0  # this step accepted y

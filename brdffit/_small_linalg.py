@@ -5,7 +5,9 @@ The start grid's linear systems are tiny (2×2 amplitude problems) and come in l
 run once per matrix with a fixed cost of microseconds each; written out as elementwise
 operations over the batch axes, XLA fuses the whole solve into a few loops. Measured (start
 grid of a 1 024-item batch, ~200 000 systems of 2 × 2): the batch program 551 → 478 ms; for
-the LM step's P×P system (64 lanes at a time) no difference, so it keeps LAPACK.
+the LM step's damped P×P system (64 lanes at a time) no difference, so it keeps LAPACK. The
+LM solver's termination test also solves its undamped P×P system here (NaN when JᵀJ is not
+positive definite, which simply does not stop the solve).
 """
 
 import jax.numpy as jnp

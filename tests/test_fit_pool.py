@@ -110,14 +110,29 @@ def test_pool_with_every_parameter_fixed():
         np.testing.assert_allclose(r.cost, one.cost, rtol=1e-12)
 
 
-def test_pool_split_over_worker_threads():
+def test_pool_split_over_worker_threads(monkeypatch):
     # 7 items, 3 lanes, 2 workers: two parts of 4 (the last padded with a copy of item 6),
     # run by two threads; each item's fit equals the one-thread pool's
+    import threading
+
+    import brdffit._fit as F  # noqa: N812
+
+    calls = []  # (items, thread) of every batch program call
+    program = F._program_many
+
+    def spy(cfg, base, shared, batched, *rest):
+        calls.append((batched["y"].shape[0], threading.get_ident()))
+        return program(cfg, base, shared, batched, *rest)
+
+    monkeypatch.setattr(F, "_program_many", spy)
     base, vals = _batch(7, seed=2)
     two = brdffit.fit_many(base, "cook-torrance", values=vals, loss="relative", lanes=3,
                            workers=2)
+    assert sorted(n for n, _ in calls) == [4, 4] and calls[0][1] != calls[1][1]
+    calls.clear()
     one = brdffit.fit_many(base, "cook-torrance", values=vals, loss="relative", lanes=3,
                            workers=1)
+    assert [n for n, _ in calls] == [7]
     assert len(two) == len(one) == 7
     for a, b in zip(two, one, strict=True):
         _same(a, b)
