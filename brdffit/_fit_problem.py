@@ -96,11 +96,16 @@ def _u_to_x(cfg: _Config, u: Array) -> Array:
     )
 
 
-def _model_values(model: AbstractBRDF, d: _Data) -> Array:
-    f = model.evaluate(d.g)
+def _values_at(model: AbstractBRDF, g: Geometry, shape: tuple[int, int]) -> Array:
+    """The model's values at the direction pairs ``g``, broadcast to ``shape`` (N, C)."""
+    f = model.evaluate(g)
     if f.ndim == 1:
         f = f[:, None]
-    return jnp.broadcast_to(f, d.y.shape)
+    return jnp.broadcast_to(f, shape)
+
+
+def _model_values(model: AbstractBRDF, d: _Data) -> Array:
+    return _values_at(model, d.g, d.y.shape)
 
 
 def _residual(loss: Loss, model: AbstractBRDF, d: _Data) -> Array:

@@ -18,11 +18,12 @@ from ._fit_problem import (
     _Data,
     _model_from_u,
     _model_from_x,
-    _model_values,
     _residual,
     _set,
     _u_to_x,
+    _values_at,
 )
+from ._geometry import Geometry
 from ._losses import LOSSES
 from ._models import AbstractBRDF
 from ._models.base import AbstractLobeBRDF, above_horizon
@@ -43,8 +44,9 @@ NORMAL_RIDGE = 1e-13  # relative ridge keeping JᵀJ + λI positive definite (ra
 
 
 # --- the Jacobian, reduced to the normal equations -----------------------------------------
-def _slot_tangents(cfg: _Config, model: AbstractBRDF, d: _Data):
-    """Model values f (N, C) and their derivatives along every slot, T (K, N, C).
+def _slot_tangents(cfg: _Config, model: AbstractBRDF, g: Geometry, shape: tuple[int, int]):
+    """Model values f (N, C) = ``shape`` at the direction pairs ``g`` and their derivatives
+    along every slot, T (K, N, C).
 
     One tangent per *slot*, not per free parameter: a per-channel parameter's tangent is
     all-ones over its channels, and since channel c of every registered model depends only
@@ -55,22 +57,23 @@ def _slot_tangents(cfg: _Config, model: AbstractBRDF, d: _Data):
     facet distribution (measured at 10⁵ samples: 1.2 ms, against 2.0 ms for one vmapped jvp
     of all four slots).
     """
-    closed = _lobe_slot_tangents(cfg, model, d)
+    closed = _lobe_slot_tangents(cfg, model, g, shape)
     if closed is not None:
         return closed
+
     T = []
     f = None
     for s in cfg.slots:
         v = getattr(model, s.name)
-        f, t = jax.jvp(lambda v, s=s: _model_values(_set(model, [s.name], [v]), d),
+        f, t = jax.jvp(lambda v, s=s: _values_at(_set(model, [s.name], [v]), g, shape),
                        (v,), (jnp.ones_like(v),))
         T.append(t)
     if f is None:
-        f = _model_values(model, d)
+        f = _values_at(model, g, shape)
     return f, T
 
 
-def _lobe_slot_tangents(cfg: _Config, model: AbstractBRDF, d: _Data):
+def _lobe_slot_tangents(cfg: _Config, model: AbstractBRDF, g: Geometry, shape):
     """:func:`_slot_tangents` in closed form for a lobe model whose lobe has closed-form
     shape derivatives (:meth:`AbstractLobeBRDF.lobe_partials`: Cook–Torrance,
     Torrance–Sparrow): with
@@ -82,14 +85,18 @@ def _lobe_slot_tangents(cfg: _Config, model: AbstractBRDF, d: _Data):
     if not isinstance(model, AbstractLobeBRDF):
         return None
     names = {s.name for s in cfg.slots}
-    partials = model.lobe_partials(d.g) if names else None
-    if partials is None or not names <= {"kd", "ks"} | set(partials[1]):
+    if not names:
         return None
-    lobe, dlobe = partials
-    mask = above_horizon(d.g)
-    shape = d.y.shape
+    if names <= {"kd", "ks"}:  # amplitudes only (the start grid's columns): no partials
+        lobe, dlobe = model.lobe(g), {}
+    else:
+        partials = model.lobe_partials(g)
+        if partials is None or not names <= {"kd", "ks"} | set(partials[1]):
+            return None
+        lobe, dlobe = partials
+    mask = above_horizon(g)
 
-    def per_channel(a):  # (N,) → (N, C), as _model_values broadcasts the model's values
+    def per_channel(a):  # (N,) → (N, C), as _values_at broadcasts the model's values
         return jnp.broadcast_to(a[:, None], shape)
 
     ks = model.ks  # scalar, or (C,) per channel
@@ -118,7 +125,7 @@ def _normal_block(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv: Ar
     J[(n,c), p] = ρ'(f_nc) · ∂f_nc/∂x_p · dx_p/dv_p, zero where a value is not fitted.
     """
     loss = LOSSES[cfg.loss]
-    f, T = _slot_tangents(cfg, _model_from_x(cfg, base, x), d)
+    f, T = _slot_tangents(cfg, _model_from_x(cfg, base, x), d.g, d.y.shape)
     r, w = jax.jvp(lambda f: loss.residual(f, d.y, d.sigma, d.cos_i[:, None], d.weight),
                    (f,), (jnp.ones_like(f),))
     r_fit = jnp.where(d.mask, r, 0.0)

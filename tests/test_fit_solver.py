@@ -211,10 +211,10 @@ def test_closed_form_tangents_equal_forward_mode(model, channels, fixed, monkeyp
                       atol=F.ATOL, max_steps=F.MAX_STEPS, subsample=F.SUBSAMPLE)
     cfg, base, d = prob.cfg, prob.base, prob.data
     model = F._model_from_u(cfg, base, jnp.asarray(np.linspace(-0.7, 0.5, cfg.n_free)))
-    assert S._lobe_slot_tangents(cfg, model, d) is not None  # the closed form is taken
-    f, T = S._slot_tangents(cfg, model, d)
+    assert S._lobe_slot_tangents(cfg, model, d.g, d.y.shape) is not None  # the closed form is taken
+    f, T = S._slot_tangents(cfg, model, d.g, d.y.shape)
     monkeypatch.setattr(S, "_lobe_slot_tangents", lambda *a: None)  # forward mode
-    f0, T0 = S._slot_tangents(cfg, model, d)
+    f0, T0 = S._slot_tangents(cfg, model, d.g, d.y.shape)
     np.testing.assert_allclose(np.asarray(f), np.asarray(f0), rtol=1e-15)  # to the last bit
     assert len(T) == len(T0) == len(cfg.slots)
     for t, t0 in zip(T, T0, strict=True):
