@@ -53,7 +53,6 @@ AIC = n ln(Σr²/n) + 2P and BIC = n ln(Σr²/n) + P ln n (Burnham & Anderson 20
 
 import dataclasses
 import functools
-import itertools
 import math
 import time
 from collections.abc import Mapping, Sequence
@@ -89,6 +88,7 @@ from ._fit_start import (
     _grid_starts,
     _grid_starts_shared,
     _grid_values,
+    _product_grid,
     _subsample_rows,
 )
 from ._geometry import Geometry, geometry, reflect, spherical_to_direction
@@ -616,10 +616,7 @@ def _prepare(
             np.asarray(s.param.to_unconstrained(_grid_values(s.param, per_dim)), dtype=float)
             for s in shape_slots
         ]
-        if shape_slots:
-            pts = np.array(list(itertools.product(*axes)), dtype=float)
-        else:
-            pts = np.zeros((1, 0))  # amplitudes only: the linear start is the whole grid
+        pts = _product_grid(axes)
         n_grid = min(n_grid, len(pts))
         grid_u = jnp.asarray(pts)
     n_sub = min(n, int(subsample))

@@ -18,6 +18,7 @@ from ._fit_solver import _slot_tangents
 from ._geometry import Geometry
 from ._losses import LOSSES
 from ._models import AbstractBRDF
+from ._models.base import AbstractLobeBRDF, above_horizon
 from ._small_linalg import spd_solve
 
 # Grid of unbounded shape parameters (e.g. the Phong exponent): decades around the default.
@@ -54,8 +55,8 @@ def _grid_columns(cfg: _Config, base: AbstractBRDF, g: Geometry, grid_u: Array, 
         m0 = _set(_set(base, [s.name for s in shp], shape_vals), [s.name for s in amp], zeros)
         # Linear in the amplitudes: column j is ∂f/∂a_j (at zero amplitudes, exactly), from
         # the fit's slot tangents — closed form for a lobe model (the lobe evaluated once per
-        # point), else forward mode. Measured, 49 points × 4 096 samples: 2.07 → … ms
-        # (three model evaluations per point before).
+        # point), else forward mode. Measured, 49 points × 4 096 samples: 1.9–2.1 → 1.6 ms
+        # for the grid (three model evaluations per point before).
         f0, cols = _slot_tangents(cfg_amp, m0, g, shape)
         f0 = f0.T  # (C, N)
         B = (jnp.stack(cols, axis=0).transpose(2, 0, 1) if cols
@@ -94,6 +95,9 @@ def _grid_starts(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u: Array, colu
     """
     loss = LOSSES[cfg.loss]
     if columns is None:
+        fast = _separable_grid_starts(cfg, base, d, grid_u)
+        if fast is not None:
+            return fast
         columns = _grid_columns(cfg, base, d.g, grid_u, d.y.shape)
     wl = _grid_weights(cfg, d)  # (C, N)
     y = d.y.T
@@ -114,6 +118,97 @@ def _grid_starts(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u: Array, colu
                                     "ca,can->cn", x, B0))))
 
     return jax.vmap(one)(grid_u, *columns)
+
+
+def _product_grid(axes: list[np.ndarray]) -> np.ndarray:
+    """The start grid (G, S): every combination of the shape parameters' axis values, the
+    last parameter varying fastest (:func:`_product_axes` inverts it)."""
+    if not axes:
+        return np.zeros((1, 0))  # amplitudes only: the linear start is the whole grid
+    return np.array(list(itertools.product(*axes)), dtype=float)
+
+
+def _product_axes(grid_u: Array) -> list[Array] | None:
+    """The axes of a :func:`_product_grid` (equal length k per parameter), or None when
+    ``grid_u``'s shape is not k^S rows."""
+    n, dims = grid_u.shape
+    if dims == 0:
+        return []
+    k = round(n ** (1.0 / dims))
+    if k**dims != n:
+        return None
+    return [grid_u[:: k ** (dims - 1 - j), j][:k] for j in range(dims)]
+
+
+def _separable_grid_starts(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u: Array):
+    """:func:`_grid_starts` for a lobe model whose lobe factorises by shape parameter
+    (:meth:`AbstractLobeBRDF.lobe_factors`), on a product grid, for a loss where the linear
+    problem is exact: (u (G, P), cost (G,)), or None where that does not apply.
+
+    With K = 1/π (kd's column) and L_g = L0 Π_p φ_p(x_p,g) (ks's column) above the horizon,
+    W = w² and y per channel, the grid's normal equations need
+    Σ W K², Σ W K y, Σ W y² (one value) and, per grid point,
+    Σ W K L_g, Σ W y L_g, Σ W L_g²; since L_g² = L0² Π φ_p², each of these is a contraction
+    of the φ_p tables (k values each) — matrix products, instead of evaluating the lobe at
+    every grid point and reducing over the samples there. Fixed amplitudes (α, β at the
+    model's values) enter as f0 = αK + βL_g. Measured, 7 × 7 points × 4 096 samples:
+    1.6–1.8 → 0.55–0.7 ms (Cook–Torrance, Torrance–Sparrow, starts and costs equal to ~1e-13).
+    """
+    if not (isinstance(base, AbstractLobeBRDF) and _exact_quadratic(cfg)):
+        return None
+    amp = [s for s in cfg.slots if s.amplitude]
+    shp = [s for s in cfg.slots if not s.amplitude]
+    names = [s.name for s in amp]
+    # One shape parameter: its table is the lobe at every grid point, as in the generic
+    # path, which measured as fast or faster (48 points: 0.7–1.2 against 1.0–1.6 ms).
+    if len(shp) < 2 or not set(names) <= {"kd", "ks"} or any(s.size != 1 for s in shp):
+        return None
+    factors = base.lobe_factors(d.g)
+    axes = _product_axes(grid_u)
+    if factors is None or axes is None or not {s.name for s in shp} <= set(factors[1]):
+        return None
+    L0, phi = factors
+    mask = above_horizon(d.g)
+    lobe0 = jnp.where(mask, L0, 0.0)  # (N,): L0 and the fixed shape parameters' factors
+    tables = []  # (k, N) per shape slot, in the grid's column order
+    for name, fn in phi.items():
+        if name not in {s.name for s in shp}:
+            lobe0 = lobe0 * fn(getattr(base, name))
+    for s, ax in zip(shp, axes, strict=True):
+        tables.append(jax.vmap(lambda u, s=s, fn=phi[s.name]: fn(s.param.to_physical(u)))(ax))
+    K = jnp.where(mask, 1.0 / jnp.pi, 0.0)
+    wl = _grid_weights(cfg, d)  # (C, N)
+    W, y = wl * wl, d.y.T
+    c = cfg.n_channels
+
+    def over_grid(rows, power):  # Σ_n rows_n (lobe0 Π φ)^power → (R, G)
+        # Outer products over all tables but the last, then one matrix product with it.
+        acc = rows * lobe0**power  # (R, N)
+        if not tables:
+            return jnp.sum(acc, axis=1, keepdims=True)
+        for t in tables[:-1]:
+            acc = (acc[:, None, :] * (t**power)[None]).reshape(-1, acc.shape[-1])
+        return (acc @ (tables[-1] ** power).T).reshape(rows.shape[0], -1)
+
+    s_kk, s_ky, s_yy = jnp.sum(W * K * K, 1), jnp.sum(W * K * y, 1), jnp.sum(W * y * y, 1)
+    s_kl, s_ly = jnp.split(over_grid(jnp.concatenate([W * K, W * y]), 1), 2)  # (C, G)
+    s_ll = over_grid(W, 2)
+    fixed = {n: jnp.broadcast_to(getattr(base, n), (c,))[:, None]
+             for n in ("kd", "ks") if n not in names}
+    al, be = fixed.get("kd", 0.0), fixed.get("ks", 0.0)
+    s_kk = jnp.broadcast_to(s_kk[:, None], s_kl.shape)
+    v = {"kd": s_ky[:, None] - al * s_kk - be * s_kl, "ks": s_ly - al * s_kl - be * s_ll}
+    gram = {("kd", "kd"): s_kk, ("kd", "ks"): s_kl, ("ks", "kd"): s_kl, ("ks", "ks"): s_ll}
+    n_grid = grid_u.shape[0]
+    if names:
+        M = jnp.stack([jnp.stack([gram[a, b] for b in names], -1) for a in names], -2)
+        v = jnp.stack([v[a] for a in names], -1)  # (C, G, A, A), (C, G, A)
+    else:
+        M, v = jnp.zeros((c, n_grid, 0, 0)), jnp.zeros((c, n_grid, 0))
+    tt = jnp.sum(s_yy[:, None] - 2.0 * al * s_ky[:, None] - 2.0 * be * s_ly + al * al * s_kk
+                 + 2.0 * al * be * s_kl + be * be * s_ll, axis=0)  # (G,)
+    return jax.vmap(lambda us, M, v, tt: _grid_amplitudes(cfg, us, M, v, tt))(
+        grid_u, M.transpose(1, 0, 2, 3), v.transpose(1, 0, 2), tt)
 
 
 def _grid_features(columns) -> dict:

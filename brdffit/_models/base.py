@@ -12,6 +12,7 @@ a trailing channel axis of length C.
 """
 
 import abc
+from collections.abc import Callable
 from typing import ClassVar
 
 import equinox as eqx
@@ -107,6 +108,25 @@ class AbstractLobeBRDF(AbstractBRDF):
         Jacobian (``_fit_solver._slot_tangents``, with this class's ``evaluate``); must equal
         those derivatives."""
         return None
+
+    def lobe_factors(self, g: Geometry) -> tuple[Array, dict[str, Callable]] | None:
+        """The lobe as a product of factors of one shape parameter each,
+
+            lobe(g) = L0(g) · Π_p φ_p(x_p; g),
+
+        returned as (L0, {p: x ↦ φ_p(x; g)}) with the other parameters at this model's
+        values, or None when the lobe does not factorise so. The fit's start grid uses it:
+        over a product grid of the shape parameters, each φ_p is evaluated at the grid's
+        values of p only and the grid's sums become matrix products
+        (``_fit_start._separable_grid_starts``). Default: a lobe of exactly one shape
+        parameter factorises trivially (L0 = 1, φ = the lobe itself); models of more
+        override it."""
+        shape = [p.name for p in self.PARAMS if p.name not in ("kd", "ks")]
+        if len(shape) != 1:
+            return None
+        name = shape[0]
+        return jnp.ones_like(g.cos_theta_i), {
+            name: lambda x: eqx.tree_at(lambda m: getattr(m, name), self, x).lobe(g)}
 
     def evaluate(self, g: Geometry) -> Array:
         lobe = self.lobe(g)

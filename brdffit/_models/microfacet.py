@@ -46,6 +46,22 @@ class AbstractMicrofacetBRDF(AbstractLobeBRDF):
         # grazing: cos θi, cos θo → 0 (below the horizon the result is masked to 0)
         return F * D * G / (4.0 * clamp_cos(g.cos_theta_i) * clamp_cos(g.cos_theta_o))
 
+    def lobe_factors(self, g: Geometry) -> tuple[Array, dict] | None:
+        """lobe = [G / (4 cosθi cosθo)] · F(cosθd; η) · D(h; p): η enters F only and the
+        distribution's one parameter p (m, σ) enters D only, so the lobe factorises
+        (:meth:`AbstractLobeBRDF.lobe_factors`); None if D has more than one parameter."""
+        dist = [p.name for p in self.PARAMS if p.name not in ("kd", "ks", "eta")]
+        if len(dist) != 1:
+            return None
+        name = dist[0]
+        G = v_cavity_g(g.cos_theta_h, g.cos_theta_i, g.cos_theta_o, g.cos_theta_d)
+        L0 = G / (4.0 * clamp_cos(g.cos_theta_i) * clamp_cos(g.cos_theta_o))
+        return L0, {
+            "eta": lambda x: fresnel_dielectric(g.cos_theta_d, x),
+            name: lambda x: eqx.tree_at(lambda m: getattr(m, name), self, x)
+            .facet_distribution(g),
+        }
+
     def facet_distribution_partials(self, g: Geometry) -> tuple[Array, dict] | None:
         """(D, {shape parameter: ∂D/∂parameter}) in closed form, or None (the fitter then
         differentiates :meth:`facet_distribution` by forward mode)."""

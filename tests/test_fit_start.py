@@ -1,0 +1,106 @@
+"""The start grid's shortcut against its plain definition (issue 8).
+
+For a lobe that factorises by shape parameter (``lobe_factors``), the grid's normal equations
+are contractions of per-parameter tables (``_separable_grid_starts``); here they are compared
+with the generic path (the model evaluated at every grid point) for the microfacet models,
+with fixed amplitudes and shape parameters, one and three channels, and the factors with
+the lobe itself.
+"""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import brdffit
+import brdffit._fit as F  # noqa: N812
+import brdffit._fit_start as ST  # noqa: N812
+from brdffit._geometry import geometry
+from tests.test_fit_solver import _directions
+
+N = 400
+
+
+def _prepared(model: str, loss: str, fixed, channels: int):
+    rng = np.random.default_rng(11)
+    wi, wo = _directions(N, 13)
+    kd = [0.3, 0.2, 0.1][:channels] if channels > 1 else 0.3
+    truth = brdffit.make_model(model, kd=kd, ks=0.6)
+    y = np.asarray(truth(wi, wo)).reshape(N, -1)
+    y = y * (1.0 + 0.02 * rng.standard_normal(y.shape))
+    sigma = 0.02 * np.abs(y) + 1e-3
+    ch = ("brdf",) if channels == 1 else ("r", "g", "b")
+    meas = brdffit.Measurement(wi=wi, wo=wo, values=y, sigma=sigma, channels=ch)
+    return F._prepare(meas, model, loss=loss, fixed=fixed, init=None, starts=None,
+                      max_theta=None, weights=None, solver="lm", rtol=F.RTOL, atol=F.ATOL,
+                      max_steps=F.MAX_STEPS, subsample=F.SUBSAMPLE)
+
+
+@pytest.mark.parametrize("model,loss,fixed,channels", [
+    ("cook-torrance", "relative", None, 1),
+    ("torrance-sparrow", "absolute", None, 1),
+    ("cook-torrance", "chi2", {"kd": 0.25}, 1),  # f0 = αK
+    ("cook-torrance", "relative", {"ks": 0.4}, 1),  # f0 = βL
+    ("cook-torrance", "chi2", None, 3),
+])
+def test_separable_grid_equals_the_generic_grid(model, loss, fixed, channels):
+    prob = _prepared(model, loss, fixed, channels)
+    cfg, base, d, gu = prob.cfg, prob.base, prob.data, prob.grid_u
+    if d.g is None:
+        d = d._replace(g=geometry(prob.wi, prob.wo))
+    fast = ST._separable_grid_starts(cfg, base, d, gu)
+    assert fast is not None  # the shortcut applies here
+    cols = ST._grid_columns(cfg, base, d.g, gu, d.y.shape)
+    u0, c0 = ST._grid_starts(cfg, base, d, gu, cols)  # columns given: the generic path
+    u, c = fast
+    assert u.shape == u0.shape and c.shape == c0.shape == (gu.shape[0],)
+    np.testing.assert_allclose(np.asarray(c), np.asarray(c0), rtol=1e-10)
+    np.testing.assert_allclose(np.asarray(u), np.asarray(u0), rtol=1e-9, atol=1e-10)
+    assert int(jnp.argmin(c)) == int(jnp.argmin(c0))
+
+
+def test_separable_grid_declines_where_it_does_not_apply():
+    prob = _prepared("cook-torrance", "relative", {"eta": 1.5}, 1)  # one shape parameter
+    assert ST._separable_grid_starts(prob.cfg, prob.base, prob.data, prob.grid_u) is None
+    prob = _prepared("cook-torrance", "log", None, 1)  # the linear problem is not the loss
+    assert ST._separable_grid_starts(prob.cfg, prob.base, prob.data, prob.grid_u) is None
+
+
+def test_product_axes_invert_the_product_grid():
+    axes = [np.linspace(0.0, 1.0, 5), np.linspace(-2.0, 3.0, 5), np.array([7.0, 8, 9, 10, 11])]
+    for k in (1, 2, 3):
+        pts = ST._product_grid(axes[:k])
+        back = ST._product_axes(jnp.asarray(pts))
+        assert len(back) == k
+        for a, b in zip(axes[:k], back, strict=True):
+            np.testing.assert_array_equal(np.asarray(b), a)
+    assert ST._product_axes(jnp.zeros((6, 2))) is None  # not k² rows
+    assert ST._product_axes(jnp.zeros((1, 0))) == []
+
+
+@pytest.mark.parametrize("name,shape", [
+    ("cook-torrance", {"m": 0.3, "eta": 1.7}),
+    ("torrance-sparrow", {"sigma": 0.25, "eta": 2.2}),
+    ("phong", {"n": 40.0}),
+    ("blinn-phong", {"n": 25.0}),
+])
+def test_lobe_factors_multiply_to_the_lobe(name, shape):
+    wi, wo = _directions(200, 17)
+    model = brdffit.make_model(name, kd=0.2, ks=0.7, **shape)
+    g = geometry(wi, wo)
+    L0, phi = model.lobe_factors(g)
+    assert set(phi) == set(shape)
+    prod = L0
+    for p, fn in phi.items():
+        prod = prod * fn(jnp.asarray(shape[p]))
+    np.testing.assert_allclose(np.asarray(prod), np.asarray(model.lobe(g)), rtol=1e-13,
+                               atol=1e-300)
+    # a factor follows its own parameter: φ_p at another value is the lobe of that model
+    p = next(iter(phi))
+    other = brdffit.make_model(name, kd=0.2, ks=0.7, **{**shape, p: shape[p] * 0.8})
+    prod = L0 * phi[p](jnp.asarray(shape[p] * 0.8))
+    for q, fn in phi.items():
+        if q != p:
+            prod = prod * fn(jnp.asarray(shape[q]))
+    np.testing.assert_allclose(np.asarray(prod), np.asarray(other.lobe(g)), rtol=1e-13,
+                               atol=1e-300)
+
