@@ -193,8 +193,18 @@ class Geometry(NamedTuple):
     theta_h: Array
 
 
-def geometry(wi: ArrayLike, wo: ArrayLike) -> Geometry:
-    """Compute the :class:`Geometry` of direction pairs ``wi``, ``wo`` (shape (..., 3))."""
+def geometry(wi: ArrayLike, wo: ArrayLike, fields: tuple[str, ...] | None = None) -> Geometry:
+    """Compute the :class:`Geometry` of direction pairs ``wi``, ``wo`` (shape (..., 3)).
+
+    ``fields``: only these fields (the others None), for a compiled call whose consumer
+    reads only those — XLA then skips the rest (θh's atan2 is most of the cost)."""
+    g = _geometry_all(wi, wo)
+    if fields is None:
+        return g
+    return g._replace(**{f: None for f in Geometry._fields if f not in fields})
+
+
+def _geometry_all(wi: ArrayLike, wo: ArrayLike) -> Geometry:
     # Written out per component (the same formulas as half_vector, reflect and dot, in
     # the same order of operations): XLA then fuses them into elementwise loops instead of
     # reductions over a trailing axis of 3 — measured 10⁵ pairs, inside a fit: ~8 ms less.

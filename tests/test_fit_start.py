@@ -104,3 +104,20 @@ def test_lobe_factors_multiply_to_the_lobe(name, shape):
     np.testing.assert_allclose(np.asarray(prod), np.asarray(other.lobe(g)), rtol=1e-13,
                                atol=1e-300)
 
+
+
+@pytest.mark.parametrize("name", list(brdffit.MODELS))
+def test_geometry_fields_are_the_ones_the_fit_reads(name):
+    """A geometry of only the traced fields gives the same values and lobe derivatives."""
+    wi, wo = _directions(50, 19)
+    model = brdffit.make_model(name)
+    fields = F._geometry_fields(model)
+    g, g_sub = geometry(wi, wo), geometry(wi, wo, fields=fields)
+    assert all((getattr(g_sub, f) is None) == (f not in fields) for f in g._fields)
+    np.testing.assert_array_equal(np.asarray(model.evaluate(g_sub)),
+                                  np.asarray(model.evaluate(g)))
+    if hasattr(model, "lobe_partials") and model.lobe_partials(g) is not None:
+        _, d_sub = model.lobe_partials(g_sub)
+        for p, v in model.lobe_partials(g)[1].items():
+            np.testing.assert_array_equal(np.asarray(d_sub[p]), np.asarray(v))
+    assert ("theta_h" in fields) == (name == "torrance-sparrow")  # θh's atan2: TS only
