@@ -364,13 +364,13 @@ def _program_geometry(cfg: _Config, base, d: _Data, grid_u, extra_u, wi, wo, sub
                          sub_rows=sub_rows)
 
 
-@eqx.filter_jit
 def _pooled(cfg: _Config, lanes: int) -> bool:
     """Whether fit_many solves a batch in the pool of lanes: one-stage items (starts on all
     samples) with a free parameter, and lanes > 0."""
     return lanes > 0 and cfg.n_sub >= cfg.n_total and cfg.n_free > 0
 
 
+@eqx.filter_jit
 def _program_many(cfg: _Config, base, shared, batched, grid_u, extra_u, chunk: int,
                   lanes: int = 0):
     """The same program over a batch.
