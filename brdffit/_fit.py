@@ -5,15 +5,17 @@ model f_r(ωi → ωo; p) minimising ½ Σ r(f_model, f_meas)² for a residual r
 :data:`brdffit.LOSSES`. How it is solved:
 
 1. **Geometry once.** Cosines and half vectors of every sample are computed once per
-   measurement (:func:`brdffit.geometry`); each solver step only evaluates
-   ``model.evaluate(geometry)``.
+   measurement (:func:`brdffit.geometry`), only the fields the model reads
+   (:func:`_geometry_fields`); each solver step only evaluates ``model.evaluate(geometry)``.
 2. **Flat, unconstrained parameters.** The free parameters form one flat vector u ∈ ℝ^P;
    each is mapped into its physical range by its :class:`~brdffit.Param` bijection
    (exp for [lo, ∞), sigmoid for [lo, hi]), so no solution can leave its range.
 3. **Starts without a guess** (variable projection for the start only). The amplitude
    parameters (kd, ks: the per-channel ones) enter every registered model linearly, so for
    each point of a grid over the *shape* parameters (n, m, σ, η) the best amplitudes follow
-   from a small weighted linear least-squares problem (bounded by active-set enumeration).
+   from a small weighted linear least-squares problem (bounded by active-set enumeration);
+   over two shape parameters whose lobe factorises (``lobe_factors``), these problems come
+   from matrix products of per-parameter tables (``_fit_start._separable_grid_starts``).
    The grid is evaluated on a strided subsample of at most ``SUBSAMPLE`` values; the
    ``N_STARTS`` best grid points are refined as one vectorised batch (``vmap`` inside the
    same program) by the solver on the subsample, and the best of them is refined on the

@@ -77,11 +77,14 @@ def test_product_axes_invert_the_product_grid():
     assert ST._product_axes(jnp.zeros((1, 0))) == []
 
 
+def test_one_parameter_lobes_have_no_factors():
+    wi, wo = _directions(10, 1)
+    assert brdffit.make_model("phong").lobe_factors(geometry(wi, wo)) is None
+
+
 @pytest.mark.parametrize("name,shape", [
     ("cook-torrance", {"m": 0.3, "eta": 1.7}),
     ("torrance-sparrow", {"sigma": 0.25, "eta": 2.2}),
-    ("phong", {"n": 40.0}),
-    ("blinn-phong", {"n": 25.0}),
 ])
 def test_lobe_factors_multiply_to_the_lobe(name, shape):
     wi, wo = _directions(200, 17)

@@ -115,18 +115,11 @@ class AbstractLobeBRDF(AbstractBRDF):
             lobe(g) = L0(g) · Π_p φ_p(x_p; g),
 
         returned as (L0, {p: x ↦ φ_p(x; g)}) with the other parameters at this model's
-        values, or None when the lobe does not factorise so. The fit's start grid uses it:
-        over a product grid of the shape parameters, each φ_p is evaluated at the grid's
+        values, or None (the default) when the lobe does not factorise so. The fit's start
+        grid over two or more shape parameters uses it: each φ_p is evaluated at the grid's
         values of p only and the grid's sums become matrix products
-        (``_fit_start._separable_grid_starts``). Default: a lobe of exactly one shape
-        parameter factorises trivially (L0 = 1, φ = the lobe itself); models of more
-        override it."""
-        shape = [p.name for p in self.PARAMS if p.name not in ("kd", "ks")]
-        if len(shape) != 1:
-            return None
-        name = shape[0]
-        return jnp.ones_like(g.cos_theta_i), {
-            name: lambda x: eqx.tree_at(lambda m: getattr(m, name), self, x).lobe(g)}
+        (``_fit_start._separable_grid_starts``)."""
+        return None
 
     def evaluate(self, g: Geometry) -> Array:
         lobe = self.lobe(g)
