@@ -1,0 +1,117 @@
+"""Does the fit's start stage need all its starts? A corpus check (issue 8).
+
+``brdffit.fit`` refines the ``N_STARTS`` (4) best points of its start grid by the solver,
+vectorised, on a subsample (or on all samples when there are few), and keeps the cheapest.
+This script measures, over simulated sessions and the real measured files, how far apart
+the four starts end (``spread``: (worst − best) / best cost after solving each to the
+start tolerance) and what cheaper variants would lose (``regret``: the cost of the optimum
+they pick, relative to the best of the four):
+
+* ``grid``: one start, the best grid point (``fit(..., starts=1)``);
+* ``race k``: the four starts solved k steps only, the cheapest of them then finished.
+
+Prints one line per case and a summary; run from the repository root
+(``python benchmarks/start_stage.py``, ~5 minutes on 2 cores), with ``../shared/data/real/``
+beside the repository. Not part of ``make bench``: it checks robustness, not speed.
+"""
+
+import dataclasses
+import json
+import pathlib
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import brdffit
+import brdffit._fit as F  # noqa: N812
+import brdffit._fit_solver as S  # noqa: N812
+from brdffit._fit_problem import _cost, _model_from_u
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+REAL = REPO.parent / "shared" / "data" / "real"
+FILES = [REAL / "cornell" / "cayman.astm", REAL / "cornell" / "acryl_blue.astm",
+         REAL / "zemax" / "BrownVinyl.bsdf", REPO / "data" / "synthetic" / "glossy-paint-rgb.csv",
+         REPO / "data" / "synthetic" / "polished-metal-merl-grid.csv",
+         REPO / "data" / "synthetic" / "red-plastic-hemispherical.csv"]
+RACE_STEPS = (1, 2, 3)
+FITTED = ("cook-torrance", "torrance-sparrow")
+
+
+def case(name: str, meas, model: str) -> dict:
+    """Spread of the four starts and the regret of the cheaper variants for one fit."""
+    prob = F._prepare(meas, model, loss=None, fixed=None, init=None, starts=None,
+                      max_theta=None, weights=None, solver="lm", rtol=F.RTOL, atol=F.ATOL,
+                      max_steps=F.MAX_STEPS, subsample=F.SUBSAMPLE)
+    cfg, base, d = prob.cfg, prob.base, prob.data
+    one_stage = cfg.n_sub >= cfg.n_total
+    sub = d if one_stage else jax.tree_util.tree_map(lambda a: a[prob.sub_rows], d)
+    u0 = F._start_points(cfg, base, sub, prob.grid_u, prob.extra_u, None)
+    cfg_s = cfg if one_stage else dataclasses.replace(
+        cfg, rtol=max(cfg.rtol, F.START_RTOL), atol=max(cfg.atol, F.START_ATOL))
+    loss = F.LOSSES[cfg.loss]
+
+    def cost_of(us):
+        c = jax.vmap(lambda u: _cost(loss, _model_from_u(cfg, base, u), sub))(us)
+        return np.where(np.isfinite(c), np.asarray(c), np.inf)
+
+    def solved(c):  # each start solved under config c; a NaN solve falls back to its start
+        out = jax.vmap(lambda u: S._solve(c, base, sub, u))(u0)
+        ok = jnp.all(jnp.isfinite(out[0]), axis=1)[:, None]
+        return cost_of(jnp.where(ok, out[0], u0)), np.asarray(out[2])
+
+    final, steps = solved(cfg_s)
+    best = float(np.min(final))
+    row = {"case": name, "model": model, "N": cfg.n_total, "one_stage": one_stage,
+           "steps": steps.tolist(), "spread": float((np.max(final) - best) / best),
+           "regret_grid": float((final[int(np.argmin(cost_of(u0)))] - best) / best)}
+    for k in RACE_STEPS:
+        early, _ = solved(dataclasses.replace(cfg_s, max_steps=k))
+        row[f"regret_race{k}"] = float((final[int(np.argmin(early))] - best) / best)
+    return row
+
+
+def corpus():
+    inst = brdffit.Gonioreflectometer()
+    for m in (0.03, 0.08, 0.2, 0.5):
+        for eta in (1.3, 2.2):
+            for kd in (0.03, 0.4):
+                truth = brdffit.make_model("cook-torrance", kd=kd, ks=0.6, m=m, eta=eta)
+                plan = brdffit.random_pairs(12000, seed=int(m * 100))
+                meas = brdffit.simulate(truth, plan, inst, seed=1)
+                for model in FITTED:
+                    yield f"CT m={m} eta={eta} kd={kd}, 12 000 random pairs", meas, model
+    for sigma in (0.05, 0.3):
+        truth = brdffit.make_model("torrance-sparrow", kd=0.2, ks=0.5, sigma=sigma, eta=1.6)
+        meas = brdffit.simulate(truth, brdffit.hemispherical(5, 5, 85), inst, seed=2)
+        yield f"TS sigma={sigma}, hemispherical 5°", meas, "cook-torrance"
+    for n in (20.0, 300.0):
+        truth = brdffit.make_model("phong", kd=0.2, ks=0.5, n=n)
+        meas = brdffit.simulate(truth, brdffit.random_pairs(8000, seed=3), inst, seed=3)
+        yield f"Phong n={n}, 8 000 random pairs", meas, "cook-torrance"
+    for path in FILES:
+        if not path.exists():
+            print(f"skipped (not found): {path}", file=sys.stderr)
+            continue
+        meas = brdffit.read_measurement(path)
+        for model in FITTED:
+            yield path.name, meas, model
+
+
+def main() -> int:
+    rows = []
+    for name, meas, model in corpus():
+        rows.append(case(name, meas, model))
+        print(json.dumps(rows[-1]), flush=True)
+    print(f"{len(rows)} cases; starts at distinct optima (spread > 1e-6): "
+          f"{sum(r['spread'] > 1e-6 for r in rows)}")
+    for key in ["regret_grid"] + [f"regret_race{k}" for k in RACE_STEPS]:
+        r = np.array([row[key] for row in rows])
+        print(f"{key}: worse than the best start (> 1e-6) in {int(np.sum(r > 1e-6))} cases, "
+              f"at most {float(np.max(r)):.3g}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
