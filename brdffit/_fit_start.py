@@ -168,14 +168,18 @@ def _separable_grid_starts(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u: A
     if factors is None or axes is None or not {s.name for s in shp} <= set(factors[1]):
         return None
     L0, phi = factors
+    # Below the horizon the lobe is 0 by definition, its factors need not be finite there.
     mask = above_horizon(d.g)
-    lobe0 = jnp.where(mask, L0, 0.0)  # (N,): L0 and the fixed shape parameters' factors
-    tables = []  # (k, N) per shape slot, in the grid's column order
+    lobe0 = L0  # (N,): L0 and the fixed shape parameters' factors
     for name, fn in phi.items():
         if name not in {s.name for s in shp}:
             lobe0 = lobe0 * fn(getattr(base, name))
-    for s, ax in zip(shp, axes, strict=True):
-        tables.append(jax.vmap(lambda u, s=s, fn=phi[s.name]: fn(s.param.to_physical(u)))(ax))
+    lobe0 = jnp.where(mask, lobe0, 0.0)
+    tables = [  # (k, N) per shape slot, in the grid's column order
+        jnp.where(mask, jax.vmap(lambda u, s=s, fn=phi[s.name]: fn(s.param.to_physical(u)))(ax),
+                  0.0)
+        for s, ax in zip(shp, axes, strict=True)
+    ]
     K = jnp.where(mask, 1.0 / jnp.pi, 0.0)
     wl = _grid_weights(cfg, d)  # (C, N)
     W, y = wl * wl, d.y.T
@@ -184,8 +188,6 @@ def _separable_grid_starts(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u: A
     def over_grid(rows, power):  # Σ_n rows_n (lobe0 Π φ)^power → (R, G)
         # Outer products over all tables but the last, then one matrix product with it.
         acc = rows * lobe0**power  # (R, N)
-        if not tables:
-            return jnp.sum(acc, axis=1, keepdims=True)
         for t in tables[:-1]:
             acc = (acc[:, None, :] * (t**power)[None]).reshape(-1, acc.shape[-1])
         return (acc @ (tables[-1] ** power).T).reshape(rows.shape[0], -1)

@@ -20,30 +20,37 @@ from tests.test_fit_solver import _directions
 N = 400
 
 
-def _prepared(model: str, loss: str, fixed, channels: int):
+def _prepared(model: str, loss: str, fixed, channels: int, below: bool = False):
     rng = np.random.default_rng(11)
     wi, wo = _directions(N, 13)
+    mask = np.ones(N, dtype=bool)
+    if below:  # every 7th outgoing direction below the horizon, those rows masked out
+        wo[::7, 2] *= -1.0
+        mask[::7] = False
     kd = [0.3, 0.2, 0.1][:channels] if channels > 1 else 0.3
     truth = brdffit.make_model(model, kd=kd, ks=0.6)
     y = np.asarray(truth(wi, wo)).reshape(N, -1)
     y = y * (1.0 + 0.02 * rng.standard_normal(y.shape))
     sigma = 0.02 * np.abs(y) + 1e-3
     ch = ("brdf",) if channels == 1 else ("r", "g", "b")
-    meas = brdffit.Measurement(wi=wi, wo=wo, values=y, sigma=sigma, channels=ch)
+    meas = brdffit.Measurement(wi=wi, wo=wo, values=y, sigma=sigma, channels=ch, mask=mask)
     return F._prepare(meas, model, loss=loss, fixed=fixed, init=None, starts=None,
                       max_theta=None, weights=None, solver="lm", rtol=F.RTOL, atol=F.ATOL,
                       max_steps=F.MAX_STEPS, subsample=F.SUBSAMPLE)
 
 
-@pytest.mark.parametrize("model,loss,fixed,channels", [
-    ("cook-torrance", "relative", None, 1),
-    ("torrance-sparrow", "absolute", None, 1),
-    ("cook-torrance", "chi2", {"kd": 0.25}, 1),  # f0 = αK
-    ("cook-torrance", "relative", {"ks": 0.4}, 1),  # f0 = βL
-    ("cook-torrance", "chi2", None, 3),
+@pytest.mark.parametrize("model,loss,fixed,channels,below", [
+    ("cook-torrance", "relative", None, 1, False),
+    ("torrance-sparrow", "absolute", None, 1, False),
+    ("cook-torrance", "chi2", {"kd": 0.25}, 1, False),  # f0 = αK
+    ("cook-torrance", "relative", {"ks": 0.4}, 1, False),  # f0 = βL
+    ("cook-torrance", "absolute", {"kd": 0.25, "ks": 0.4}, 1, False),  # no free amplitude
+    ("cook-torrance", "chi2", None, 3, False),
+    ("torrance-sparrow", "absolute", None, 1, True),
+    ("cook-torrance", "relative", None, 1, True),
 ])
-def test_separable_grid_equals_the_generic_grid(model, loss, fixed, channels):
-    prob = _prepared(model, loss, fixed, channels)
+def test_separable_grid_equals_the_generic_grid(model, loss, fixed, channels, below):
+    prob = _prepared(model, loss, fixed, channels, below)
     cfg, base, d, gu = prob.cfg, prob.base, prob.data, prob.grid_u
     if d.g is None:
         d = d._replace(g=geometry(prob.wi, prob.wo))
