@@ -8,11 +8,15 @@ start tolerance) and what cheaper variants would lose (``regret``: the cost of t
 they pick, relative to the best of the four):
 
 * ``grid``: one start, the best grid point (``fit(..., starts=1)``);
-* ``race k``: the four starts solved k steps only, the cheapest of them then finished.
+* ``race k``: the four starts solved k steps only, the cheapest of them then finished;
+
+and, with ``--exhaustive`` (files only, slower), what the four starts miss: ``missed``, the
+best of the four against the best of *every* grid point solved as a start.
 
 Prints one line per case and a summary; run from the repository root
-(``python benchmarks/start_stage.py``, ~5 minutes on 2 cores), with ``../shared/data/real/``
-beside the repository. Not part of ``make bench``: it checks robustness, not speed.
+(``python benchmarks/start_stage.py``, ~5 minutes on 2 cores; ``--exhaustive`` ~7 minutes),
+with ``../shared/data/real/`` beside the repository. Not part of ``make bench``: it checks
+robustness, not speed.
 """
 
 import dataclasses
@@ -39,7 +43,7 @@ RACE_STEPS = (1, 2, 3)
 FITTED = ("cook-torrance", "torrance-sparrow")
 
 
-def case(name: str, meas, model: str) -> dict:
+def case(name: str, meas, model: str, exhaustive: bool = False) -> dict:
     """Spread of the four starts and the regret of the cheaper variants for one fit."""
     prob = F._prepare(meas, model, loss=None, fixed=None, init=None, starts=None,
                       max_theta=None, weights=None, solver="lm", rtol=F.RTOL, atol=F.ATOL,
@@ -69,10 +73,27 @@ def case(name: str, meas, model: str) -> dict:
     for k in RACE_STEPS:
         early, _ = solved(dataclasses.replace(cfg_s, max_steps=k))
         row[f"regret_race{k}"] = float((final[int(np.argmin(early))] - best) / best)
+    if exhaustive:  # every grid point as a start, one solve after another
+        u_all, _ = F._grid_starts(cfg, base, sub, prob.grid_u)
+        out = jax.jit(lambda u0: jax.lax.map(lambda u: S._solve(cfg_s, base, sub, u), u0))(u_all)
+        ok = jnp.all(jnp.isfinite(out[0]), axis=1)[:, None]
+        best_all = float(np.min(cost_of(jnp.where(ok, out[0], u_all))))
+        row["missed"] = float((best - best_all) / best_all)
     return row
 
 
-def corpus():
+def corpus(files_only: bool = False):
+    yield from () if files_only else simulated()
+    for path in FILES:
+        if not path.exists():
+            print(f"skipped (not found): {path}", file=sys.stderr)
+            continue
+        meas = brdffit.read_measurement(path)
+        for model in FITTED:
+            yield path.name, meas, model
+
+
+def simulated():
     inst = brdffit.Gonioreflectometer()
     for m in (0.03, 0.08, 0.2, 0.5):
         for eta in (1.3, 2.2):
@@ -90,19 +111,13 @@ def corpus():
         truth = brdffit.make_model("phong", kd=0.2, ks=0.5, n=n)
         meas = brdffit.simulate(truth, brdffit.random_pairs(8000, seed=3), inst, seed=3)
         yield f"Phong n={n}, 8 000 random pairs", meas, "cook-torrance"
-    for path in FILES:
-        if not path.exists():
-            print(f"skipped (not found): {path}", file=sys.stderr)
-            continue
-        meas = brdffit.read_measurement(path)
-        for model in FITTED:
-            yield path.name, meas, model
 
 
 def main() -> int:
+    exhaustive = "--exhaustive" in sys.argv[1:]
     rows = []
-    for name, meas, model in corpus():
-        rows.append(case(name, meas, model))
+    for name, meas, model in corpus(files_only=exhaustive):
+        rows.append(case(name, meas, model, exhaustive))
         print(json.dumps(rows[-1]), flush=True)
     print(f"{len(rows)} cases; starts at distinct optima (spread > 1e-6): "
           f"{sum(r['spread'] > 1e-6 for r in rows)}")
@@ -110,6 +125,10 @@ def main() -> int:
         r = np.array([row[key] for row in rows])
         print(f"{key}: worse than the best start (> 1e-6) in {int(np.sum(r > 1e-6))} cases, "
               f"at most {float(np.max(r)):.3g}")
+    if exhaustive:
+        r = np.array([row["missed"] for row in rows])
+        print(f"missed (best of 4 starts above the best of all grid points, > 1e-6): "
+              f"{int(np.sum(r > 1e-6))} cases, at most {float(np.max(r)):.3g}")
     return 0
 
 
