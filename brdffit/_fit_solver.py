@@ -78,16 +78,18 @@ def _lobe_slot_tangents(cfg: _Config, model: AbstractBRDF, g: Geometry, shape):
     shape derivatives (:meth:`AbstractLobeBRDF.lobe_partials`: Cook–Torrance,
     Torrance–Sparrow): with
     f = kd/π + ks·L above the horizon (0 below), ∂f/∂kd = 1/π, ∂f/∂ks = L and
-    ∂f/∂p = ks ∂L/∂p. None otherwise (forward mode then). Measured, the normal equations
-    of 10³ samples × 64 lanes: 23–25 → 16–18 µs per lane (the forward-mode tangents of
-    the lobe cost more than the formulas).
+    ∂f/∂p = ks ∂L/∂p; with only amplitude slots (the start grid's columns) any lobe model's
+    :meth:`~AbstractLobeBRDF.lobe` serves. None otherwise, or when the model overrides that
+    f (forward mode then). Measured, the normal equations of 10³ samples × 64 lanes: 23–25
+    → 16–18 µs per lane (the forward-mode tangents of the lobe cost more than the formulas).
     """
-    if not isinstance(model, AbstractLobeBRDF):
+    if not isinstance(model, AbstractLobeBRDF) or type(model).evaluate is not (
+            AbstractLobeBRDF.evaluate):
         return None
     names = {s.name for s in cfg.slots}
     if not names:
         return None
-    if names <= {"kd", "ks"}:  # amplitudes only (the start grid's columns): no partials
+    if names <= {"kd", "ks"}:  # amplitudes only: no partials needed
         lobe, dlobe = model.lobe(g), {}
     else:
         partials = model.lobe_partials(g)
