@@ -16,25 +16,14 @@ import brdffit
 import brdffit._fit as F  # noqa: N812
 import brdffit._fit_solver as S  # noqa: N812
 from brdffit._geometry import direction_to_spherical, dot, half_vector, reflect
+from tests.helpers import random_hemisphere_pairs
 
 N = 300
 
 
-def _directions(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """``n`` random (ωi, ωo) pairs, uniform over the upper hemisphere."""
-    rng = np.random.default_rng(seed)
-
-    def one():
-        v = rng.standard_normal((n, 3))
-        v[:, 2] = np.abs(v[:, 2]) + 1e-3
-        return v / np.linalg.norm(v, axis=1, keepdims=True)
-
-    return one(), one()
-
-
 def _problem(channels: int, loss: str):
     rng = np.random.default_rng(3)
-    wi, wo = _directions(N, 5)
+    wi, wo = random_hemisphere_pairs(N, 5)
     truth = brdffit.make_model("cook-torrance", kd=[0.3, 0.2, 0.1][:channels] if channels > 1
                                else 0.3, ks=0.5, m=0.25, eta=1.5)
     f = np.asarray(truth(wi, wo)).reshape(N, -1)
@@ -78,7 +67,7 @@ def test_normal_equations_equal_the_jacobian_products(channels, loss, block, mon
 
 
 def test_geometry_equals_the_vector_helpers():
-    wi, wo = (jnp.asarray(a) for a in _directions(500, 9))
+    wi, wo = (jnp.asarray(a) for a in random_hemisphere_pairs(500, 9))
     wi = wi.at[0].set(jnp.array([0.6, 0.0, 0.8]))  # a back-scatter pair: h = 0 → the normal
     wo = wo.at[0].set(jnp.array([-0.6, 0.0, -0.8]))
     g = brdffit.geometry(wi, wo)
@@ -198,7 +187,7 @@ def test_closed_form_tangents_equal_forward_mode(model, channels, fixed, monkeyp
     # The microfacet lobes have closed-form partials (lobe_partials); the fit's tangents from
     # them equal forward mode through evaluate, for every slot layout, with samples at
     # grazing angles, on the horizon (f = 0 there) and at back-scatter (h = n)
-    wi, wo = _directions(N, 7)
+    wi, wo = random_hemisphere_pairs(N, 7)
     wi[:4] = [[0.6, 0.0, 0.8], [0.999, 0.0, 0.0447], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
     wo[:4] = [[-0.6, 0.0, 0.8], [0.0, 0.999, 0.0447], [0.3, 0.2, 0.9], [0.0, 0.0, 1.0]]
     wi /= np.linalg.norm(wi, axis=1, keepdims=True)
@@ -221,3 +210,25 @@ def test_closed_form_tangents_equal_forward_mode(model, channels, fixed, monkeyp
         assert t.shape == t0.shape
         np.testing.assert_allclose(np.asarray(t), np.asarray(t0), rtol=1e-12,
                                    atol=1e-13 * float(jnp.max(jnp.abs(t0))))
+
+
+def test_no_closed_form_tangents_for_a_lobe_model_with_its_own_evaluate():
+    # the closed form assumes f = kd/π + ks·lobe (AbstractLobeBRDF.evaluate); a subclass that
+    # changes evaluate gets forward-mode tangents of its own f
+    from brdffit._models.microfacet import CookTorrance
+
+    class Doubled(CookTorrance):
+        def evaluate(self, g):
+            return 2.0 * super().evaluate(g)
+
+    prob = _problem(1, "relative")
+    cfg, d = prob.cfg, prob.data
+    model = Doubled(kd=0.3, ks=0.5, m=0.2, eta=1.5)
+    assert S._lobe_slot_tangents(cfg, model, d.g, d.y.shape) is None
+    f, T = S._slot_tangents(cfg, model, d.g, d.y.shape)
+    f1, T1 = S._slot_tangents(cfg, CookTorrance(kd=0.3, ks=0.5, m=0.2, eta=1.5), d.g,
+                              d.y.shape)
+    np.testing.assert_allclose(np.asarray(f), 2.0 * np.asarray(f1), rtol=1e-14)
+    for t, t1 in zip(T, T1, strict=True):
+        np.testing.assert_allclose(np.asarray(t), 2.0 * np.asarray(t1), rtol=1e-12,
+                                   atol=1e-13 * float(jnp.max(jnp.abs(t1))))
