@@ -62,3 +62,34 @@ FIT_TRUTHS = {
 # padding, brdffit.fit(pad_to=...)) and the relative loss, usable on data with or without σ.
 FIT_PAD_MONO = 4096
 FIT_PAD_RGB = 8192
+
+
+def random_hemisphere_pairs(n: int, seed: int, lift: float = 1e-3):
+    """``n`` random (ωi, ωo) pairs over the upper hemisphere: Gaussian vectors with
+    z = |z| + ``lift`` (0.2 keeps them within ~80° of the normal), normalised."""
+    rng = np.random.default_rng(seed)
+
+    def one():
+        v = rng.standard_normal((n, 3))
+        v[:, 2] = np.abs(v[:, 2]) + lift
+        return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+    return one(), one()
+
+
+def cook_torrance_batch(b: int, seed: int = 0, n: int = 200):
+    """A shared-geometry batch for fit_many: ``b`` noisy (2 %) Cook–Torrance items of ``n``
+    samples with random parameters → (base Measurement, values (b, n, 1))."""
+    import brdffit
+
+    rng = np.random.default_rng(seed)
+    wi, wo = random_hemisphere_pairs(n, 3, lift=0.2)
+    vals = []
+    for _ in range(b):
+        truth = brdffit.make_model("cook-torrance", kd=rng.uniform(0.1, 0.6),
+                                   ks=rng.uniform(0.2, 1.0), m=rng.uniform(0.12, 0.45),
+                                   eta=rng.uniform(1.3, 2.0))
+        f = np.asarray(truth(wi, wo))
+        vals.append(f * (1.0 + 0.02 * rng.standard_normal(f.shape)))
+    base = brdffit.Measurement(wi=wi, wo=wo, values=vals[0][:, None])
+    return base, np.stack(vals)[..., None]

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import brdffit
-from tests.test_fit_pool import _batch
+from tests.helpers import cook_torrance_batch
 
 _EVENTS: list[str] = []
 _LISTENING = [False]
@@ -39,7 +39,7 @@ def _compiles(fn) -> int:
     {"lanes": 0},  # one fit after another
 ])
 def test_fit_many_compiles_once(kwargs):
-    base, vals = _batch(6, seed=5)
+    base, vals = cook_torrance_batch(6, seed=5)
     run = lambda: brdffit.fit_many(base, "cook-torrance", values=vals, loss="relative",  # noqa: E731
                                    **kwargs)
     assert _compiles(run) > 0  # the listener sees compilations
@@ -48,7 +48,7 @@ def test_fit_many_compiles_once(kwargs):
 
 @pytest.mark.parametrize("subsample", [4096, 64])  # one stage; starts on a subsample
 def test_fit_compiles_once(subsample):
-    base, vals = _batch(2, seed=6)
+    base, vals = cook_torrance_batch(2, seed=6)
     meas = brdffit.Measurement(wi=base.wi, wo=base.wo, values=vals[1])
     run = lambda: brdffit.fit(meas, "cook-torrance", loss="relative", subsample=subsample)  # noqa: E731
     run()

@@ -10,34 +10,9 @@ import numpy as np
 import pytest
 
 import brdffit
+from tests.helpers import cook_torrance_batch, random_hemisphere_pairs
 
 N = 200
-
-
-def _pairs(seed: int, n: int = N) -> tuple[np.ndarray, np.ndarray]:
-    """``n`` random (ωi, ωo) pairs, uniform over the hemisphere up to ~80°."""
-    rng = np.random.default_rng(seed)
-
-    def one():
-        v = rng.standard_normal((n, 3))
-        v[:, 2] = np.abs(v[:, 2]) + 0.2
-        return v / np.linalg.norm(v, axis=1, keepdims=True)
-
-    return one(), one()
-
-
-def _batch(b: int, seed: int = 0):
-    rng = np.random.default_rng(seed)
-    wi, wo = _pairs(3)
-    vals = []
-    for _ in range(b):
-        truth = brdffit.make_model("cook-torrance", kd=rng.uniform(0.1, 0.6),
-                                   ks=rng.uniform(0.2, 1.0), m=rng.uniform(0.12, 0.45),
-                                   eta=rng.uniform(1.3, 2.0))
-        f = np.asarray(truth(wi, wo))
-        vals.append(f * (1.0 + 0.02 * rng.standard_normal(f.shape)))
-    base = brdffit.Measurement(wi=wi, wo=wo, values=vals[0][:, None])
-    return base, np.stack(vals)[..., None]
 
 
 def _same(a, b):
@@ -58,7 +33,7 @@ def test_pool_equals_one_solve_after_another(starts, lanes, narrowing, monkeypat
     import brdffit._fit_solver as S  # noqa: N812
 
     monkeypatch.setattr(S, "TAIL_NARROWING", narrowing)
-    base, vals = _batch(7)
+    base, vals = cook_torrance_batch(7)
     vals[4] = np.where(np.arange(N)[:, None] % 2 == 0, 1e3, 1e-3)  # unfittable item
     pooled = brdffit.fit_many(base, "cook-torrance", values=vals, loss="relative",
                               starts=starts, lanes=lanes)
@@ -76,7 +51,7 @@ def test_pool_with_per_item_geometry_and_a_step_limit():
     truth = brdffit.make_model("cook-torrance", kd=0.3, ks=0.5, m=0.25, eta=1.5)
     ms = []
     for s in range(5):
-        wi, wo = _pairs(10 + s)
+        wi, wo = random_hemisphere_pairs(N, 10 + s, lift=0.2)
         f = np.asarray(truth(wi, wo))
         ms.append(brdffit.Measurement(wi=wi, wo=wo,
                                       values=(f * (1 + 0.02 * rng.standard_normal(N)))[:, None]))
@@ -90,7 +65,7 @@ def test_pool_with_per_item_geometry_and_a_step_limit():
 
 
 def test_fit_many_rejects_bad_lanes():
-    base, vals = _batch(2)
+    base, vals = cook_torrance_batch(2)
     with pytest.raises(ValueError, match="lanes must be"):
         brdffit.fit_many(base, "cook-torrance", values=vals, lanes=-1)
     with pytest.raises(ValueError, match="chunk_size must be"):
@@ -99,7 +74,7 @@ def test_fit_many_rejects_bad_lanes():
 
 def test_pool_with_every_parameter_fixed():
     # nothing to solve: the batch takes the plain path and reports the fixed model's cost
-    base, vals = _batch(3)
+    base, vals = cook_torrance_batch(3)
     fixed = {"kd": 0.3, "ks": 0.5, "m": 0.25, "eta": 1.5}
     pooled = brdffit.fit_many(base, "cook-torrance", values=vals, loss="relative", lanes=2,
                               fixed=fixed)
@@ -125,7 +100,7 @@ def test_pool_split_over_worker_threads(monkeypatch):
         return program(cfg, base, shared, batched, *rest)
 
     monkeypatch.setattr(F, "_program_many", spy)
-    base, vals = _batch(7, seed=2)
+    base, vals = cook_torrance_batch(7, seed=2)
     two = brdffit.fit_many(base, "cook-torrance", values=vals, loss="relative", lanes=3,
                            workers=2)
     assert sorted(n for n, _ in calls) == [4, 4] and calls[0][1] != calls[1][1]
@@ -144,7 +119,7 @@ def test_pool_direct_jacobian_for_a_parameter_at_its_bound():
     # item 2 has no diffuse part: kd runs to its bound 0, where the solver's JᵀJ (in the
     # unconstrained u) cannot be turned into JᵀJ in x, and the finish evaluates it directly
     # for that item's chunk (5 items, chunks of 2 and a remainder of 1)
-    base, vals = _batch(5, seed=3)
+    base, vals = cook_torrance_batch(5, seed=3)
     wi, wo = base.wi, base.wo
     pure_lobe = brdffit.make_model("cook-torrance", kd=0.0, ks=0.6, m=0.9, eta=1.6)
     noise = np.random.default_rng(0).standard_normal(N)

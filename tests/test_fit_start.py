@@ -15,14 +15,14 @@ import brdffit
 import brdffit._fit as F  # noqa: N812
 import brdffit._fit_start as ST  # noqa: N812
 from brdffit._geometry import geometry
-from tests.test_fit_solver import _directions
+from tests.helpers import random_hemisphere_pairs
 
 N = 400
 
 
 def _prepared(model: str, loss: str, fixed, channels: int, below: bool = False):
     rng = np.random.default_rng(11)
-    wi, wo = _directions(N, 13)
+    wi, wo = random_hemisphere_pairs(N, 13)
     mask = np.ones(N, dtype=bool)
     if below:  # every 7th outgoing direction below the horizon, those rows masked out
         wo[::7, 2] *= -1.0
@@ -85,7 +85,7 @@ def test_product_axes_invert_the_product_grid():
 
 
 def test_one_parameter_lobes_have_no_factors():
-    wi, wo = _directions(10, 1)
+    wi, wo = random_hemisphere_pairs(10, 1)
     assert brdffit.make_model("phong").lobe_factors(geometry(wi, wo)) is None
 
 
@@ -94,7 +94,7 @@ def test_one_parameter_lobes_have_no_factors():
     ("torrance-sparrow", {"sigma": 0.25, "eta": 2.2}),
 ])
 def test_lobe_factors_multiply_to_the_lobe(name, shape):
-    wi, wo = _directions(200, 17)
+    wi, wo = random_hemisphere_pairs(200, 17)
     model = brdffit.make_model(name, kd=0.2, ks=0.7, **shape)
     g = geometry(wi, wo)
     L0, phi = model.lobe_factors(g)
@@ -119,7 +119,7 @@ def test_lobe_factors_multiply_to_the_lobe(name, shape):
 @pytest.mark.parametrize("name", list(brdffit.MODELS))
 def test_geometry_fields_are_the_ones_the_fit_reads(name):
     """A geometry of only the traced fields gives the same values and lobe derivatives."""
-    wi, wo = _directions(50, 19)
+    wi, wo = random_hemisphere_pairs(50, 19)
     model = brdffit.make_model(name)
     fields = F._geometry_fields(model)
     g, g_sub = geometry(wi, wo), geometry(wi, wo, fields=fields)
