@@ -488,6 +488,28 @@ class _Problem:
     wi: Any = None  # (N, 3) device directions when the geometry is deferred (data.g None)
     wo: Any = None
     sub_rows: Any = None  # (n_sub,) rows of the start-finding subsample (None: all rows)
+    base_params: dict | None = None  # base.params(), from the host values (_base_model)
+
+
+# Base models by (class, parameter values): fits with the same fixed / initial values (the
+# defaults, most often) share one. Building one (field converters to device arrays and the
+# parameter checks) measured 1.7 ms on a 2-core EPYC VM — a fifth of a 10⁴-sample fit.
+_BASE_MODELS: dict = {}
+BASE_MODELS_KEPT = 64
+
+
+def _base_model(cls: type, vals: dict) -> tuple[AbstractBRDF, dict]:
+    """(``cls(**vals)``, its ``params()``) for host values ``vals`` (floats, or numpy arrays
+    per channel, already checked by :func:`_channel_value`), shared between fits."""
+    key = (cls, tuple((k, v) if isinstance(v, float) else (k, v.shape, v.tobytes())
+                      for k, v in vals.items()))
+    hit = _BASE_MODELS.get(key)
+    if hit is None:
+        if len(_BASE_MODELS) >= BASE_MODELS_KEPT:
+            _BASE_MODELS.pop(next(iter(_BASE_MODELS)))  # the oldest
+        base = cls(**vals)
+        hit = _BASE_MODELS[key] = (base, base.params())
+    return hit
 
 
 def _as_model_instance(model) -> tuple[type, AbstractBRDF | None]:
@@ -618,7 +640,7 @@ def _prepare(
     for p in cls.PARAMS:
         v = fixed_d.get(p.name, init_d.get(p.name, p.default))
         vals[p.name] = _channel_value(p, v, c, cls.NAME)
-    base = cls(**vals)
+    base, base_params = _base_model(cls, vals)
     # Starts: explicit ones (init, a list of starts) and/or the best points of the grid.
     extra = []
     if init is not None or instance is not None:
@@ -664,11 +686,13 @@ def _prepare(
     sigma = measurement.sigma
     rows = _subsample_rows(mask, n_sub) if n_sub < n else None
     cos_i = np.ascontiguousarray(measurement.wi[:, 2])  # a copy (a column of wi), made once
-    # One transfer for all arrays (measured at 10⁵ samples: 1.3 ms instead of 4.1 ms).
-    wi, wo, y_d, sigma_d, cos_i_d, w_d, mask_d, rows_d = jax.device_put((
+    # Host (numpy) arrays: the compiled program's call transfers them, in C++ — no
+    # jax.device_put (measured, N = 10⁴, these 8 arrays: device_put 0.71 ms + call 0.27 ms
+    # against 0.41 ms for the call given numpy arrays).
+    wi, wo, y_d, sigma_d, cos_i_d, w_d, mask_d, rows_d = (
         measurement.wi, measurement.wo, np.where(mask, y, 1.0),
         np.where(mask, sigma, 1.0) if sigma is not None else np.ones_like(y),
-        cos_i, w, mask, rows))
+        cos_i, w, mask, rows)
     # Deferred: the fit program computes it (one compiled program less; small data only).
     if defer_geometry is None:
         defer_geometry = n <= DEFER_GEOMETRY_N
@@ -677,6 +701,7 @@ def _prepare(
     return _Problem(
         cfg=cfg, base=base, data=data, mask=mask, y=y, sigma=sigma, grid_u=grid_u,
         extra_u=extra_u, fixed={k: vals[k] for k in fixed_d}, channels=measurement.channels,
+        base_params=base_params,
         labels=labels, loss=loss_obj, n_starts=len(extra) + max(n_grid, 0),
         cos_i=cos_i, cos_o=np.ascontiguousarray(measurement.wo[:, 2]), n_orig=n_orig,
         wi=wi if defer_geometry else None, wo=wo if defer_geometry else None,
@@ -849,7 +874,9 @@ def _results_from(prob: _Problem, out: dict, wall: float, masks, ys, sigmas, cos
     grazing = ((cos_i < c_grazing) | (cos_o < c_grazing)) & masks.any(axis=2)
     n_grazing = grazing.sum(axis=1)
     residuals = np.where(masks, r, np.nan)[:, : prob.n_orig]
-    base_params = prob.base.params()  # fixed parameters included; slots replaced below
+    # fixed parameters included; slots replaced below (arrays copied: results own theirs)
+    base_params = {k: (v.copy() if isinstance(v, np.ndarray) else v)
+                   for k, v in (prob.base_params or prob.base.params()).items()}
     zero_se = {k: (np.zeros_like(v) if np.ndim(v) else 0.0) for k, v in base_params.items()}
     at_lo, at_hi = _bound_flags(cfg, x)
     names = [s.name for s in cfg.slots]

@@ -55,7 +55,8 @@ class _Config:
 
 
 class _Data(NamedTuple):
-    """Device arrays of one measurement; every leaf has the sample axis first."""
+    """Arrays of one measurement (host numpy arrays, which the compiled program's call
+    transfers, or device arrays); every leaf has the sample axis first."""
 
     g: Geometry
     y: Array  # (N, C) measured values (1 where not fitted)
