@@ -16,7 +16,8 @@ model f_r(ωi → ωo; p) minimising ½ Σ r(f_model, f_meas)² for a residual r
    from a small weighted linear least-squares problem (bounded by active-set enumeration);
    over two shape parameters whose lobe factorises (``lobe_factors``), these problems come
    from matrix products of per-parameter tables (``_fit_start._separable_grid_starts``).
-   The grid is evaluated on a strided subsample of at most ``SUBSAMPLE`` values; the
+   The grid is evaluated on all values up to ``SUBSAMPLE`` (4 096), else on a strided
+   subsample of N/8 of them (at least 1 024, at most 4 096: ``_start_subsample_size``); the
    ``N_STARTS`` best grid points are refined as one vectorised batch (``vmap`` inside the
    same program) by the solver on the subsample, and the best of them is refined on the
    full data.
@@ -111,7 +112,16 @@ MAX_STEPS = 256  # solver steps per solve (rejected steps included)
 REUSE_MIN_SLOPE = 1e-6  # |dx/du| below this (relative): recompute the final Jacobian
 START_RTOL = 1e-5  # tolerance of the start solves on a subsample (see _program_body)
 START_ATOL = 1e-8
-SUBSAMPLE = 4096  # values used for the grid and the multi-start batch
+SUBSAMPLE = 4096  # up to this many values, the starts are found on all of them
+# Larger data find their starts on a strided subsample of n / START_FRACTION values, at
+# least START_SUBSAMPLE_MIN and at most ``subsample`` (SUBSAMPLE): the 4 start solves then
+# cost about half the full-data solve instead of ~2.5× it at N = 10⁴ (4 × 4 096 values per
+# step against 10⁴). Measured on benchmarks/start_stage.py's 36 simulated sessions of
+# 8 000–22 050 samples (CT m 0.03–0.5, TS, Phong fitted by CT/TS): starts on 1 024, 1 536
+# or 2 048 values reach the optimum of starts on 4 096 in every case (cost within 2e-13);
+# N = 10⁴ program 9.5 → 5.8 ms.
+START_FRACTION = 8
+START_SUBSAMPLE_MIN = 1024
 GRID_POINTS = 48  # points of the grid over the shape parameters (all dimensions together)
 N_STARTS = 4  # solver starts taken from the best grid points
 COST_TIE_RTOL = 1e-12  # starts whose costs differ by less (relative) reached the same optimum
@@ -579,6 +589,36 @@ def _pad(m: Measurement, n: int) -> Measurement:
     )
 
 
+_START_GRIDS: dict = {}  # (model class, shape parameters) → the start grid
+
+
+def _start_grid(cls: type, shape_names: tuple[str, ...]) -> np.ndarray:
+    """The start grid (G, S) over a model's free shape parameters, in unconstrained
+    coordinates: GRID_POINTS points in all, evenly spread per parameter (host values, made
+    once per model and free set, read-only)."""
+    key = (cls, shape_names)
+    grid = _START_GRIDS.get(key)
+    if grid is None:
+        params = {p.name: p for p in cls.PARAMS}
+        per_dim = max(2, round(GRID_POINTS ** (1.0 / len(shape_names)))) if shape_names else 1
+        grid = _product_grid([
+            np.asarray(params[k].to_unconstrained(_grid_values(params[k], per_dim)),
+                       dtype=float)
+            for k in shape_names
+        ])
+        grid.setflags(write=False)
+        grid = _START_GRIDS[key] = grid
+    return grid
+
+
+def _start_subsample_size(n: int, subsample: int) -> int:
+    """Values the starts are found on: all ``n`` up to ``subsample``, else n / START_FRACTION
+    within [START_SUBSAMPLE_MIN, subsample]."""
+    if n <= subsample:
+        return n
+    return min(subsample, max(START_SUBSAMPLE_MIN, n // START_FRACTION))
+
+
 def _prepare(
     measurement: Measurement, model, *, loss, fixed, init, starts, max_theta, weights,
     solver, rtol, atol, max_steps, subsample, pad_to=None, defer_geometry=False,
@@ -665,19 +705,12 @@ def _prepare(
                 v = _channel_value(s.param, e.get(s.name, vals[s.name]), c, cls.NAME)
                 row.append(np.asarray(s.param.to_unconstrained(np.atleast_1d(v)), dtype=float))
             rows.append(np.concatenate(row) if row else np.zeros(0))
-        extra_u = jnp.asarray(np.stack(rows))
+        extra_u = np.stack(rows)
     grid_u = None
     if n_grid > 0:
-        shape_slots = [s for s in slots if not s.amplitude]
-        per_dim = max(2, round(GRID_POINTS ** (1.0 / len(shape_slots)))) if shape_slots else 1
-        axes = [
-            np.asarray(s.param.to_unconstrained(_grid_values(s.param, per_dim)), dtype=float)
-            for s in shape_slots
-        ]
-        pts = _product_grid(axes)
-        n_grid = min(n_grid, len(pts))
-        grid_u = jnp.asarray(pts)
-    n_sub = min(n, int(subsample))
+        grid_u = _start_grid(cls, tuple(s.name for s in slots if not s.amplitude))
+        n_grid = min(n_grid, len(grid_u))
+    n_sub = _start_subsample_size(n, int(subsample))
     cfg = _Config(
         cls=cls, slots=tuple(slots), n_channels=c, loss=loss_obj.name, solver=solver,
         rtol=float(rtol), atol=float(atol), max_steps=int(max_steps), n_sub=n_sub,
@@ -778,45 +811,57 @@ def _bound_flags(cfg: _Config, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _diagnose(prob: _Problem, x: np.ndarray, ident: np.ndarray, se: np.ndarray,
-              lobe_samples: int, n_grazing: int, at_lo: np.ndarray,
-              at_hi: np.ndarray) -> list:
-    """Notes on a fit: parameters at a bound, undetermined parameters, a lobe narrower than
-    the sampling, a poorly constrained Fresnel term (``n_grazing`` fitted samples beyond
-    GRAZING_DEG). ``at_lo``, ``at_hi``: this fit's rows of :func:`_bound_flags`."""
-    notes = []
-    if at_lo.any() or at_hi.any():
-        params = [s.param for s in prob.cfg.slots for _ in range(s.size)]
-        for lbl, p, lo, hi in zip(prob.labels, params, at_lo, at_hi, strict=True):
+              lobe_samples: np.ndarray, n_grazing: np.ndarray, at_lo: np.ndarray,
+              at_hi: np.ndarray) -> list[list[str]]:
+    """Notes on each fit of a batch: parameters at a bound, undetermined parameters, a lobe
+    narrower than the sampling, a poorly constrained Fresnel term (``n_grazing`` fitted
+    samples beyond GRAZING_DEG). All arrays have a leading batch axis (B); ``at_lo``,
+    ``at_hi`` are :func:`_bound_flags`. The conditions are tested for the whole batch at
+    once and text is built only for the fits they hold for (most have none: a Python loop
+    over 10³ fits of every test measured 55 ms)."""
+    b = x.shape[0]
+    params = [s.param for s in prob.cfg.slots for _ in range(s.size)]
+    undetermined = ~ident
+    ks_slot = next((s for s in prob.cfg.slots if s.name == "ks"), None)
+    ks_on = (np.ones(b, bool) if ks_slot is None
+             else np.all(x[:, ks_slot.start : ks_slot.start + ks_slot.size] > 1e-6, axis=1))
+    narrow = ks_on & (lobe_samples >= 0) & (lobe_samples < LOBE_MIN_SAMPLES)
+    eta_slot = next((s for s in prob.cfg.slots if s.name == "eta"), None)
+    if eta_slot is not None:
+        e = eta_slot.start
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rel = se[:, e] / np.maximum(x[:, e] - 1.0, 1e-12)
+        fresnel = (n_grazing < GRAZING_MIN) & ((rel > 0.5) | ~np.isfinite(rel))
+    else:
+        fresnel = np.zeros(b, bool)
+    any_note = (at_lo.any(axis=1) | at_hi.any(axis=1) | undetermined.any(axis=1) | narrow
+                | fresnel)
+    out: list[list[str]] = [[] for _ in range(b)]
+    for i in np.flatnonzero(any_note):
+        notes = out[i]
+        for lbl, p, lo, hi in zip(prob.labels, params, at_lo[i], at_hi[i], strict=True):
             if lo:
                 notes.append(f"{lbl} is at its lower bound {p.lower:g}")
             elif hi:
                 notes.append(f"{lbl} is at its upper bound {p.upper:g}")
-    bad = [lbl for lbl, ok in zip(prob.labels, ident, strict=True) if not ok]
-    if bad:
-        notes.append(
-            "the data do not determine " + ", ".join(bad) + " (their standard errors are "
-            "infinite; fix them with fixed={...} or use a simpler model)"
-        )
-    ks_slot = next((s for s in prob.cfg.slots if s.name == "ks"), None)
-    ks_on = ks_slot is None or np.all(x[ks_slot.start : ks_slot.start + ks_slot.size] > 1e-6)
-    if ks_on:
-        k = lobe_samples
-        if 0 <= k < LOBE_MIN_SAMPLES:
+        bad = [lbl for lbl, u in zip(prob.labels, undetermined[i], strict=True) if u]
+        if bad:
             notes.append(
-                f"only {k} samples lie inside the fitted specular lobe: the lobe is narrower "
-                "than the angular sampling, so its width and height are poorly constrained "
-                "(sample more densely near the mirror direction)"
+                "the data do not determine " + ", ".join(bad) + " (their standard errors are "
+                "infinite; fix them with fixed={...} or use a simpler model)"
             )
-    eta_slot = next((s for s in prob.cfg.slots if s.name == "eta"), None)
-    if eta_slot is not None:
-        n_graz = n_grazing
-        rel = se[eta_slot.start] / max(x[eta_slot.start] - 1.0, 1e-12)
-        if n_graz < GRAZING_MIN and (rel > 0.5 or not np.isfinite(rel)):
+        if narrow[i]:
             notes.append(
-                f"only {n_graz} samples beyond {GRAZING_DEG:g}° constrain the Fresnel term: "
-                "eta is poorly determined (add grazing samples or fix eta)"
+                f"only {lobe_samples[i]} samples lie inside the fitted specular lobe: the lobe "
+                "is narrower than the angular sampling, so its width and height are poorly "
+                "constrained (sample more densely near the mirror direction)"
             )
-    return notes
+        if fresnel[i]:
+            notes.append(
+                f"only {n_grazing[i]} samples beyond {GRAZING_DEG:g}° constrain the Fresnel "
+                "term: eta is poorly determined (add grazing samples or fix eta)"
+            )
+    return out
 
 
 def _fitted_model(base: AbstractBRDF, cfg: _Config, x: np.ndarray) -> AbstractBRDF:
@@ -880,39 +925,50 @@ def _results_from(prob: _Problem, out: dict, wall: float, masks, ys, sigmas, cos
     zero_se = {k: (np.zeros_like(v) if np.ndim(v) else 0.0) for k, v in base_params.items()}
     at_lo, at_hi = _bound_flags(cfg, x)
     names = [s.name for s in cfg.slots]
+    notes_all = _diagnose(prob, x, ident, se, lobe, n_grazing, at_lo, at_hi)
+    # Per-item scalars as Python lists, read once (numpy scalar indexing inside the loop
+    # measured half of the results' time for 10³ fits)
+    x_l, se_l, cost_l, ss_l, n_l, aic_l, bic_l, dof_l = (
+        a.tolist() for a in (x, se, cost, ss, n, aic, bic, dof))
+    chi2_l = None if chi2 is None else chi2.tolist()
+    steps_l, start_l, codes_l = steps.tolist(), steps_start.tolist(), codes.tolist()
+    ok_l = (finite & (codes == 0)).tolist()
+    scalar_slots = [(s.name, s.start) for s in cfg.slots if not s.channelled]
+    array_slots = [(s.name, slice(s.start, s.start + s.size)) for s in cfg.slots
+                   if s.channelled]
+    converged_msg = f"steps (parameter changes below rtol={cfg.rtol:g})"
     results = []
     for i in range(b):
-        xi = x[i]
         params = dict(base_params)
         stderr = dict(zero_se)
-        for s in cfg.slots:
-            seg = slice(s.start, s.start + s.size)
-            params[s.name] = xi[seg].copy() if s.channelled else float(xi[s.start])
-            stderr[s.name] = se[i, seg].copy() if s.channelled else float(se[i, s.start])
-        code = int(codes[i])
-        converged = bool(code == 0 and finite[i])
-        notes = _diagnose(prob, xi, ident[i], se[i], int(lobe[i]), int(n_grazing[i]),
-                          at_lo[i], at_hi[i])
+        for name, k in scalar_slots:
+            params[name] = x_l[i][k]
+            stderr[name] = se_l[i][k]
+        for name, seg in array_slots:
+            params[name] = x[i, seg].copy()
+            stderr[name] = se[i, seg].copy()
+        converged = ok_l[i]
         if converged:
-            msg = (f"converged after {steps[i]} steps (parameter changes below "
-                   f"rtol={cfg.rtol:g})")
+            msg = f"converged after {steps_l[i]} {converged_msg}"
         else:
+            code = codes_l[i]
             why = (optx.RESULTS._index_to_message[code].split("\n")[0] if code
                    else "non-finite cost")
-            msg = f"did not converge after {steps[i]} steps: {why} {FAILURE_HINTS}"
-        if notes:
-            msg += "; note: " + "; ".join(notes)
+            msg = f"did not converge after {steps_l[i]} steps: {why} {FAILURE_HINTS}"
+        if notes_all[i]:
+            msg += "; note: " + "; ".join(notes_all[i])
+        c2 = None if chi2_l is None else chi2_l[i]
         results.append(FitResult(
-            model=Deferred(functools.partial(_fitted_model, prob.base, cfg, xi)) if names
+            model=Deferred(functools.partial(_fitted_model, prob.base, cfg, x[i])) if names
             else prob.base,
             model_name=cfg.cls.NAME, params=params, stderr=stderr, covariance=cov[i],
-            correlation=corr[i], param_labels=list(prob.labels), cost=float(cost[i]),
-            rmse=math.sqrt(ss[i] / n[i]), chi2=None if chi2 is None else float(chi2[i]),
-            reduced_chi2=None if chi2 is None else float(chi2[i] / dof[i]),
-            aic=float(aic[i]), bic=float(bic[i]), n_samples=int(n[i]), n_params=p,
-            converged=converged, message=msg, n_steps=int(steps[i]), wall_time_s=wall,
+            correlation=corr[i], param_labels=list(prob.labels), cost=cost_l[i],
+            rmse=math.sqrt(ss_l[i] / n_l[i]), chi2=c2,
+            reduced_chi2=None if c2 is None else c2 / dof_l[i],
+            aic=aic_l[i], bic=bic_l[i], n_samples=n_l[i], n_params=p,
+            converged=converged, message=msg, n_steps=steps_l[i], wall_time_s=wall,
             residuals=residuals[i], loss=prob.loss.name, channels=prob.channels,
-            fixed=dict(prob.fixed), n_steps_start=int(steps_start[i]), solver=cfg.solver,
+            fixed=dict(prob.fixed), n_steps_start=start_l[i], solver=cfg.solver,
             n_starts=prob.n_starts,
         ))
     return results
@@ -1039,7 +1095,8 @@ def fit(
       weights: optional per-sample (N,) or (N, C) weights w (residuals scaled by √w).
       solver: ``"lm"`` (Levenberg–Marquardt), ``"gauss-newton"`` or ``"dogleg"``.
       rtol, atol, max_steps: solver tolerances and step limit.
-      subsample: values used to find the starts (larger data: a strided subsample).
+      subsample: up to this many values, the starts are found on all of them; larger data
+        find them on a strided subsample of N/8 values, at least 1 024 and at most this.
       pad_to: pad the measurement with masked rows to this many samples, so that files of
         different sizes share one compiled program (results are unchanged).
 
