@@ -22,7 +22,8 @@ Methods:
 The floor of a brdffit fit is (solver steps of its full-data solve) × (one jitted evaluation
 of the residual and the fit's own exact Jacobian products JᵀJ, Jᵀr at that N — the function
 its LM solver evaluates at every step): the work any Levenberg–Marquardt with that step
-count must do. The start stage (grid and starts on ≤ 4 096 samples) is outside it.
+count must do. The start stage (grid and starts on all samples up to 4 096, else on a
+subsample of N/8, 1 024–4 096) is outside it.
 Peak memory is the peak RSS (VmHWM) of a fresh process that
 builds the MERL-size data and fits it. The CLI rows run ``python -m brdffit fit FILE -o OUT`` as a
 fresh process with an empty and then a warm ``BRDFFIT_CACHE_DIR``.
@@ -265,7 +266,7 @@ def start_stage_floor(meas, t_eval: float, repeats: int) -> float:
                                        if k in ("steps", "steps_starts_all")})
     if prob.cfg.n_sub >= prob.cfg.n_total:  # one stage: the full-data solve is a start
         return out["steps_starts_all"] * t_eval
-    sub = F.SUBSAMPLE
+    sub = prob.cfg.n_sub  # the start subsample's size (N/8, 1 024–4 096 values)
     small = measurement(meas.wi[:sub], meas.wo[:sub], meas.values[:sub])
     return out["steps_starts_all"] * jacobian_eval_time(small, repeats) + out["steps"] * t_eval
 

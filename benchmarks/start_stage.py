@@ -13,6 +13,12 @@ they pick, relative to the best of the four):
 and, with ``--exhaustive`` (files only, slower), what the four starts miss: ``missed``, the
 best of the four against the best of *every* grid point solved as a start.
 
+With ``--subsample`` (simulated sessions only: the real files have ≤ 4 096 samples and find
+their starts on all of them), whether the start subsample's size matters: each session is
+fitted with the default subsample (N/8 values, 1 024–4 096) and with 4 096 values
+(``START_FRACTION`` = 1, the rule before), and the excess cost of the default's optimum is
+printed (``excess``) with both fits' step counts (~6 minutes).
+
 Prints one line per case and a summary; run from the repository root
 (``python benchmarks/start_stage.py``, ~5 minutes on 2 cores; ``--exhaustive`` ~7 minutes),
 with ``../shared/data/real/`` beside the repository. Not part of ``make bench``: it checks
@@ -113,7 +119,33 @@ def simulated():
         yield f"Phong n={n}, 8 000 random pairs", meas, "cook-torrance"
 
 
+def subsample_check() -> int:
+    """Default start subsample against 4 096 values on the simulated sessions."""
+    worst = 0.0
+    rows = 0
+    for name, meas, model in simulated():
+        fraction = F.START_FRACTION
+        try:
+            F.START_FRACTION = 1  # n_sub = min(SUBSAMPLE, N): 4 096 values
+            ref = brdffit.fit(meas, model)
+        finally:
+            F.START_FRACTION = fraction
+        res = brdffit.fit(meas, model)
+        excess = (res.cost - ref.cost) / ref.cost
+        worst = max(worst, excess)
+        rows += 1
+        print(json.dumps({"case": name, "model": model, "N": int(meas.n_samples),
+                          "n_sub": F._start_subsample_size(int(meas.n_samples), F.SUBSAMPLE),
+                          "excess": excess, "steps": [res.n_steps, res.n_steps_start],
+                          "steps_4096": [ref.n_steps, ref.n_steps_start]}), flush=True)
+    print(f"{rows} cases; default start subsample against 4 096 values: worst excess cost "
+          f"{worst:.3g} (relative)")
+    return 0
+
+
 def main() -> int:
+    if "--subsample" in sys.argv[1:]:
+        return subsample_check()
     exhaustive = "--exhaustive" in sys.argv[1:]
     rows = []
     for name, meas, model in corpus(files_only=exhaustive):

@@ -13,6 +13,7 @@ are never evaluated at the edges of their domains (the double-``where`` pattern 
 both values and gradients finite).
 """
 
+import math
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -249,6 +250,25 @@ def direction_to_spherical_np(w) -> tuple[np.ndarray, np.ndarray]:
     """numpy :func:`direction_to_spherical`: (θ, φ) in radians, θ via atan2."""
     w = np.asarray(w, dtype=np.float64)
     return np.arctan2(np.hypot(w[..., 0], w[..., 1]), w[..., 2]), np.arctan2(w[..., 1], w[..., 0])
+
+
+# The C library's atan2 and hypot, element by element (``math``): numpy's vectorised atan2
+# takes a different code path on CPUs with AVX-512 and rounds differently in the last bit
+# (measured: the committed data/synthetic files, written on an AVX-512 Xeon, differed in
+# 1–200 angles per file when regenerated on an AVX2-only EPYC; the values did not).
+_ATAN2 = np.frompyfunc(math.atan2, 2, 1)
+_HYPOT = np.frompyfunc(math.hypot, 2, 1)
+
+
+def direction_to_spherical_portable(w) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`direction_to_spherical_np` computed with the C library's atan2 and hypot: the
+    same bits on every x86-64 CPU, for files that must regenerate bit for bit (the writers;
+    ~0.2 µs per value, so not used where speed matters)."""
+    w = np.asarray(w, dtype=np.float64)
+    x, y, z = w[..., 0], w[..., 1], w[..., 2]
+    theta = _ATAN2(_HYPOT(x, y), z).astype(np.float64)
+    phi = _ATAN2(y, x).astype(np.float64)
+    return np.asarray(theta, dtype=np.float64), np.asarray(phi, dtype=np.float64)
 
 
 def to_half_diff_np(wi, wo) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

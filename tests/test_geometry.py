@@ -107,3 +107,21 @@ def test_numpy_twins_match_the_jax_functions():
     wo = spherical_to_direction_np(theta[::-1], phi[::-1])
     for a, b in zip(to_half_diff_np(w, wo), bf.to_half_diff(w, wo), strict=True):
         np.testing.assert_allclose(a, b, atol=TIGHT)
+
+
+def test_portable_spherical_angles_are_the_c_librarys_and_match_numpy():
+    # The file writers' angles: math.atan2/math.hypot element by element (the same bits on
+    # every x86-64 CPU), equal to the vectorised numpy twin to rounding.
+    import math
+
+    from brdffit._geometry import direction_to_spherical_np, direction_to_spherical_portable
+
+    rng = np.random.default_rng(7)
+    w = rng.standard_normal((500, 3))
+    w /= np.linalg.norm(w, axis=1, keepdims=True)
+    theta, phi = direction_to_spherical_portable(w)
+    assert theta.dtype == phi.dtype == np.float64 and theta.shape == (500,)
+    assert [math.atan2(math.hypot(x, y), z) for x, y, z in w.tolist()] == theta.tolist()
+    assert [math.atan2(y, x) for x, y, _ in w.tolist()] == phi.tolist()
+    for a, b in zip(direction_to_spherical_np(w), (theta, phi), strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-15)

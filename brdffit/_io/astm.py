@@ -26,7 +26,7 @@ import re
 
 import numpy as np
 
-from .._geometry import direction_to_spherical_np, spherical_to_direction_np
+from .._geometry import direction_to_spherical_portable, spherical_to_direction_np
 from .._measurement import Measurement
 from ._common import (
     FormatError,
@@ -189,8 +189,8 @@ def format_astm(m: Measurement) -> str:
     out.append(f"NUM_POINTS {int(keep.sum())}")
     out.append("VARS " + ",".join([*ANGLES, *m.channels]))
     out.append("")
-    ti, pi = direction_to_spherical_np(m.wi[keep])
-    to, po = direction_to_spherical_np(m.wo[keep])
+    ti, pi = direction_to_spherical_portable(m.wi[keep])
+    to, po = direction_to_spherical_portable(m.wo[keep])
     cols = [ti, pi, to, po, *m.values[keep].T]
     text = [",".join(map(repr, row)) for row in zip(*(c.tolist() for c in cols), strict=True)]
     return "\n".join(out + text) + "\n"

@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from .._geometry import direction_to_spherical_np, spherical_to_direction_np
+from .._geometry import direction_to_spherical_portable, spherical_to_direction_np
 from .._measurement import Measurement
 from ._common import (
     FormatError,
@@ -321,7 +321,7 @@ def _columns(channels: tuple[str, ...], has_sigma: bool) -> list[str]:
 
 
 def _angles_deg(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    theta, phi = direction_to_spherical_np(w)
+    theta, phi = direction_to_spherical_portable(w)
     return np.rad2deg(theta), np.rad2deg(phi)
 
 
