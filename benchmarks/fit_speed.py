@@ -22,7 +22,8 @@ Methods:
 The floor of a brdffit fit is (solver steps of its full-data solve) × (one jitted evaluation
 of the residual and the fit's own exact Jacobian products JᵀJ, Jᵀr at that N — the function
 its LM solver evaluates at every step): the work any Levenberg–Marquardt with that step
-count must do. The start stage (grid and starts on all samples up to 4 096, else on a
+count must do. The evaluation is timed alternating with the fit's repeats (one after each
+fit), so fit and floor see the same machine speed. The start stage (grid and starts on all samples up to 4 096, else on a
 subsample of N/8, 1 024–4 096) is outside it.
 Peak memory is the peak RSS (VmHWM) of a fresh process that
 builds the MERL-size data and fits it. The CLI rows run ``python -m brdffit fit FILE -o OUT`` as a
@@ -230,10 +231,11 @@ def fit_problem(meas):
                       atol=F.ATOL, max_steps=F.MAX_STEPS, subsample=F.SUBSAMPLE)
 
 
-def jacobian_eval_time(meas, repeats: int) -> float:
-    """Seconds of one jitted residual + exact Jacobian at the fit's data size: the
-    residual r and the fit's own Jacobian products JᵀJ, Jᵀr (forward mode), from the very
-    function its LM solver evaluates once per step (``_fit_solver._solver_fn``)."""
+def jacobian_evaluator(meas):
+    """A function k → seconds of one jitted residual + exact Jacobian at the fit's data size:
+    the residual r and the fit's own Jacobian products JᵀJ, Jᵀr (forward mode), from the
+    very function its LM solver evaluates once per step (``_fit_solver._solver_fn``),
+    compiled before it is returned."""
     import equinox as eqx
     import jax
 
@@ -246,12 +248,34 @@ def jacobian_eval_time(meas, repeats: int) -> float:
     ev = eqx.filter_jit(lambda u, base, d: S._solver_fn(cfg, base, d)(u, None))
     u = jax.numpy.zeros(cfg.n_free)
     jax.block_until_ready(ev(u, base, d))
-    ts = []
-    for _ in range(repeats):
+
+    def once(k: int) -> float:
         t0 = time.perf_counter()
-        jax.block_until_ready(ev(u + 1e-3 * len(ts), base, d))
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts)
+        jax.block_until_ready(ev(u + 1e-3 * k, base, d))
+        return time.perf_counter() - t0
+
+    return once
+
+
+def jacobian_eval_time(meas, repeats: int) -> float:
+    """Median seconds of one evaluation (:func:`jacobian_evaluator`) over ``repeats``."""
+    once = jacobian_evaluator(meas)
+    return statistics.median(once(k) for k in range(repeats))
+
+
+def timed_with_floor(meas, repeats: int):
+    """(median fit wall, first info, median evaluation): brdffit fits and single floor
+    evaluations alternating, so that both see the same machine speed — this VM's speed
+    moves by up to 2× within minutes, and fit and evaluation timed minutes apart gave
+    fit/floor 2.33× at N = 10⁴ where alternating in one process gave 1.30–1.40×."""
+    once = jacobian_evaluator(meas)
+    walls, evals, info = [], [], None
+    for k in range(repeats):
+        w, i = run_brdffit(meas)
+        walls.append(w)
+        info = info or i
+        evals.append(once(k))
+    return statistics.median(walls), info, statistics.median(evals)
 
 
 def start_stage_floor(meas, t_eval: float, repeats: int) -> float:
@@ -421,7 +445,7 @@ def main(argv=None) -> int:
         g, wi, wo, y = make_data(n)
         meas = measurement(wi, wo, y)
         run_brdffit(meas)  # compile
-        wb, ib, _ = timed(lambda meas=meas: run_brdffit(meas), cfg["repeats"][n])
+        wb, ib, t_eval = timed_with_floor(meas, cfg["repeats"][n])
         reps = cfg["scipy_repeats"][n]
         wf, i_f, _ = timed(lambda g=g, y=y: run_scipy(g, y, False), reps)
         we, ie, _ = timed(lambda g=g, y=y: run_scipy(g, y, True), reps)
@@ -432,7 +456,6 @@ def main(argv=None) -> int:
         speed[("fd", n)] = wf / wb
         speed[("exact", n)] = we / wb
         speed[("brdffit", n)] = wb
-        t_eval = jacobian_eval_time(meas, 5 if n < MERL_N else 3)
         floor = ib["steps"] * t_eval
         floors.append((case, ib["steps"], t_eval, floor, wb,
                        start_stage_floor(meas, t_eval, 5)))
@@ -443,14 +466,13 @@ def main(argv=None) -> int:
     g, wi, wo, y = make_data(n, channels=3, seed=3)
     meas = measurement(wi, wo, y)
     run_brdffit(meas)
-    wb3, ib3, _ = timed(lambda meas=meas: run_brdffit(meas), cfg["rgb_repeats"])
+    wb3, ib3, t_eval3 = timed_with_floor(meas, cfg["rgb_repeats"])
     wf3, if3, _ = timed(lambda g=g, y=y: run_scipy(g, y, False), cfg["rgb_scipy_repeats"])
     we3, ie3, _ = timed(lambda g=g, y=y: run_scipy(g, y, True), cfg["rgb_scipy_repeats"])
     case = f"3 channels, N = {nfmt(n)}"
     add(case, "brdffit", wb3, cfg["rgb_repeats"], ib3)
     add(case, "scipy-FD", wf3, cfg["rgb_scipy_repeats"], if3, wb3)
     add(case, "scipy-exact", we3, cfg["rgb_scipy_repeats"], ie3, wb3)
-    t_eval3 = jacobian_eval_time(meas, 3)
     floors.append((case, ib3["steps"], t_eval3, ib3["steps"] * t_eval3, wb3,
                    start_stage_floor(meas, t_eval3, 5)))
     del g, wi, wo, y, meas
