@@ -22,9 +22,10 @@ Methods:
 The floor of a brdffit fit is (solver steps of its full-data solve) × (one jitted evaluation
 of the residual and the fit's own exact Jacobian products JᵀJ, Jᵀr at that N — the function
 its LM solver evaluates at every step): the work any Levenberg–Marquardt with that step
-count must do. The evaluation is timed alternating with the fit's repeats (one after each
-fit), so fit and floor see the same machine speed. The start stage (grid and starts on all samples up to 4 096, else on a
-subsample of N/8, 1 024–4 096) is outside it.
+count must do. The evaluation is timed in bursts alternating with the fit's repeats (the
+median of 5 after each fit), so fit and floor see the same machine speed. The start
+stage (grid and starts on all samples up to 4 096, else on a subsample of N/8, 1 024–4 096)
+is outside it.
 Peak memory is the peak RSS (VmHWM) of a fresh process that
 builds the MERL-size data and fits it. The CLI rows run ``python -m brdffit fit FILE -o OUT`` as a
 fresh process with an empty and then a warm ``BRDFFIT_CACHE_DIR``.
@@ -263,18 +264,24 @@ def jacobian_eval_time(meas, repeats: int) -> float:
     return statistics.median(once(k) for k in range(repeats))
 
 
+EVAL_BURST = 5  # floor evaluations timed after each fit (their median: the first is cold)
+
+
 def timed_with_floor(meas, repeats: int):
-    """(median fit wall, first info, median evaluation): brdffit fits and single floor
-    evaluations alternating, so that both see the same machine speed — this VM's speed
-    moves by up to 2× within minutes, and fit and evaluation timed minutes apart gave
-    fit/floor 2.33× at N = 10⁴ where alternating in one process gave 1.30–1.40×."""
+    """(median fit wall, first info, median evaluation): each brdffit fit followed by a
+    burst of EVAL_BURST floor evaluations, so that fit and floor see the same machine speed
+    — this VM's speed moves by up to 2× within minutes: fit and evaluation timed minutes
+    apart gave fit/floor 1.60× and 2.33× at N = 10⁴ in two runs of the same code. Each
+    burst's median counts: the evaluation right after a fit is cache-cold (measured, N = 10⁴:
+    1.93 ms against the bursts' 1.62 ms and 1.76 ms in a loop of 40), the floor is the
+    steady state."""
     once = jacobian_evaluator(meas)
     walls, evals, info = [], [], None
     for k in range(repeats):
         w, i = run_brdffit(meas)
         walls.append(w)
         info = info or i
-        evals.append(once(k))
+        evals.append(statistics.median(once(k * EVAL_BURST + j) for j in range(EVAL_BURST)))
     return statistics.median(walls), info, statistics.median(evals)
 
 
