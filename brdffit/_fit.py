@@ -1251,11 +1251,8 @@ def _run_many(cfg: _Config, prob: _Problem, shared_d: dict, batched: dict, chunk
     size = -(-b // parts)
     pad = size * parts - b
     if pad:
-        def padded(a):
-            xp = np if isinstance(a, np.ndarray) else jnp
-            return xp.concatenate([a, xp.repeat(a[-1:], pad, axis=0)])
-
-        batched = jax.tree_util.tree_map(padded, batched)
+        batched = jax.tree_util.tree_map(
+            lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]), batched)
     pieces = [jax.tree_util.tree_map(lambda a, i=i: a[i * size:(i + 1) * size], batched)
               for i in range(parts)]
     from concurrent.futures import ThreadPoolExecutor
@@ -1307,16 +1304,16 @@ def _fit_batch(ms, vals, sig, model, shared, chunk, lanes, options,
     if np.any(n_items <= cfg.n_free):
         i = int(np.argmax(n_items <= cfg.n_free))
         raise ValueError(f"batch item {i} has only {n_items[i]} valid values to fit")
-    # Host arrays, as fit's: the program's call transfers them (slicing the batch into
-    # parts below is then a view, not a device copy)
     batched = {
-        "y": np.where(item_masks, vals, 1.0),
-        "sigma": np.where(item_masks, sig, 1.0) if sig is not None else np.ones_like(vals),
-        "weight": np.broadcast_to(np.asarray(prob.data.weight), vals.shape),
-        "mask": item_masks,
+        "y": jnp.asarray(np.where(item_masks, vals, 1.0)),
+        "sigma": jnp.asarray(np.where(item_masks, sig, 1.0) if sig is not None
+                             else np.ones_like(vals)),
+        "weight": jnp.broadcast_to(prob.data.weight, vals.shape),
+        "mask": jnp.asarray(item_masks),
     }
     if cfg.n_sub < cfg.n_total:  # each item's start-finding rows, as fit chooses them
-        batched["rows"] = np.stack([_subsample_rows(m, cfg.n_sub) for m in item_masks])
+        batched["rows"] = jnp.asarray(np.stack([_subsample_rows(m, cfg.n_sub)
+                                                for m in item_masks]))
     shared_d = {}
     if shared:
         shared_d = {"g": prob.data.g, "cos_i": prob.data.cos_i}
