@@ -117,9 +117,10 @@ SUBSAMPLE = 4096  # up to this many values, the starts are found on all of them
 # least START_SUBSAMPLE_MIN and at most ``subsample`` (SUBSAMPLE): the 4 start solves then
 # cost about half the full-data solve instead of ~2.5× it at N = 10⁴ (4 × 4 096 values per
 # step against 10⁴). Measured on benchmarks/start_stage.py's 36 simulated sessions of
-# 8 000–22 050 samples (CT m 0.03–0.5, TS, Phong fitted by CT/TS): starts on 1 024, 1 536
-# or 2 048 values reach the optimum of starts on 4 096 in every case (cost within 2e-13);
-# N = 10⁴ program 9.5 → 5.8 ms.
+# 8 000–22 050 samples (CT m 0.03–0.5, TS, Phong fitted by CT/TS): the default reaches the
+# optimum of starts on 4 096 values in every case (cost within 1.1e-13: ``start_stage.py
+# --subsample``; 1 024, 1 536 and 2 048 values too, within 2.1e-13); N = 10⁴ program
+# 9.5 → 5.2 ms.
 START_FRACTION = 8
 START_SUBSAMPLE_MIN = 1024
 GRID_POINTS = 48  # points of the grid over the shape parameters (all dimensions together)
@@ -495,7 +496,7 @@ class _Problem:
     cos_i: np.ndarray  # (N,) numpy cos θi, cos θo (diagnostics)
     cos_o: np.ndarray
     n_orig: int  # samples before padding (pad_to)
-    wi: Any = None  # (N, 3) device directions when the geometry is deferred (data.g None)
+    wi: Any = None  # (N, 3) directions when the geometry is deferred (data.g None)
     wo: Any = None
     sub_rows: Any = None  # (n_sub,) rows of the start-finding subsample (None: all rows)
     base_params: dict | None = None  # base.params(), from the host values (_base_model)
@@ -817,8 +818,8 @@ def _diagnose(prob: _Problem, x: np.ndarray, ident: np.ndarray, se: np.ndarray,
     narrower than the sampling, a poorly constrained Fresnel term (``n_grazing`` fitted
     samples beyond GRAZING_DEG). All arrays have a leading batch axis (B); ``at_lo``,
     ``at_hi`` are :func:`_bound_flags`. The conditions are tested for the whole batch at
-    once and text is built only for the fits they hold for (most have none: a Python loop
-    over 10³ fits of every test measured 55 ms)."""
+    once and text is built only for the fits they hold for (most have none; with the lists
+    in :func:`_results_from`, 1 024 results measured 77–85 → 27 ms)."""
     b = x.shape[0]
     params = [s.param for s in prob.cfg.slots for _ in range(s.size)]
     undetermined = ~ident

@@ -252,10 +252,11 @@ def direction_to_spherical_np(w) -> tuple[np.ndarray, np.ndarray]:
     return np.arctan2(np.hypot(w[..., 0], w[..., 1]), w[..., 2]), np.arctan2(w[..., 1], w[..., 0])
 
 
-# The C library's atan2 and hypot, element by element (``math``): numpy's vectorised atan2
-# takes a different code path on CPUs with AVX-512 and rounds differently in the last bit
-# (measured: the committed data/synthetic files, written on an AVX-512 Xeon, differed in
-# 1–200 angles per file when regenerated on an AVX2-only EPYC; the values did not).
+# The C library's atan2 and Python's hypot, element by element (``math``): numpy's
+# vectorised functions dispatch to AVX-512 code where the CPU has it, and its last bit can
+# differ (measured: the data/synthetic files written on an AVX-512 Xeon differed in 8–200
+# angle fields per file when regenerated on an AVX2-only EPYC, the values in none; on that
+# EPYC numpy's atan2 equals math.atan2 on 10⁵ random directions).
 _ATAN2 = np.frompyfunc(math.atan2, 2, 1)
 _HYPOT = np.frompyfunc(math.hypot, 2, 1)
 
@@ -266,9 +267,9 @@ def direction_to_spherical_portable(w) -> tuple[np.ndarray, np.ndarray]:
     ~0.2 µs per value, so not used where speed matters)."""
     w = np.asarray(w, dtype=np.float64)
     x, y, z = w[..., 0], w[..., 1], w[..., 2]
-    theta = _ATAN2(_HYPOT(x, y), z).astype(np.float64)
-    phi = _ATAN2(y, x).astype(np.float64)
-    return np.asarray(theta, dtype=np.float64), np.asarray(phi, dtype=np.float64)
+    # np.asarray: frompyfunc gives object arrays (a Python float for a single direction)
+    return (np.asarray(_ATAN2(_HYPOT(x, y), z), dtype=np.float64),
+            np.asarray(_ATAN2(y, x), dtype=np.float64))
 
 
 def to_half_diff_np(wi, wo) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -131,3 +131,29 @@ def test_geometry_fields_are_the_ones_the_fit_reads(name):
         for p, v in model.lobe_partials(g)[1].items():
             np.testing.assert_array_equal(np.asarray(d_sub[p]), np.asarray(v))
     assert ("theta_h" in fields) == (name == "torrance-sparrow")  # θh's atan2: TS only
+
+
+def test_start_subsample_size():
+    # all values up to `subsample`; above, N/8 within [1 024, subsample]
+    size = F._start_subsample_size
+    assert size(4096, 4096) == 4096 and size(1000, 200) == 200
+    assert size(10_000, 4096) == 1250 and size(5000, 4096) == 1024
+    assert size(1_458_000, 4096) == 4096 and size(10_000, 512) == 512
+
+
+def test_base_models_are_shared_but_results_own_their_parameters():
+    wi, wo = random_hemisphere_pairs(300, seed=1)
+    truth = brdffit.make_model("cook-torrance", kd=[0.3, 0.2], ks=0.5)
+    meas = brdffit.Measurement(wi=np.asarray(wi), wo=np.asarray(wo),
+                               values=np.asarray(truth(wi, wo)), channels=("r", "g"))
+    fixed = {"kd": [0.3, 0.2]}
+    a = brdffit.fit(meas, "cook-torrance", fixed=fixed, starts=1)
+    a.params["kd"][0] = -1.0  # a result's arrays are its own
+    b = brdffit.fit(meas, "cook-torrance", fixed=fixed, starts=1)
+    np.testing.assert_array_equal(b.params["kd"], [0.3, 0.2])
+    assert F._prepare(meas, "cook-torrance", loss=None, fixed=fixed, init=None, starts=1,
+                      max_theta=None, weights=None, solver="lm", rtol=F.RTOL, atol=F.ATOL,
+                      max_steps=F.MAX_STEPS, subsample=F.SUBSAMPLE).base is \
+        F._prepare(meas, "cook-torrance", loss=None, fixed=fixed, init=None, starts=1,
+                   max_theta=None, weights=None, solver="lm", rtol=F.RTOL, atol=F.ATOL,
+                   max_steps=F.MAX_STEPS, subsample=F.SUBSAMPLE).base
