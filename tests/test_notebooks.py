@@ -31,7 +31,7 @@ NOTEBOOK_BUDGET_S = 120.0  # the issue: each notebook runs in under two minutes 
 # The budget is measured by benchmarks/notebook_time.py (each notebook alone); here the three
 # run concurrently on a machine of unknown speed, so only a hang-sized overrun fails and an
 # overrun of the budget is a warning (measured: 163 s for 03 concurrently on a 2-core VM
-# whose CPU runs this suite 3× slower than the one the budget was first met on).
+# whose CPU runs this suite ~3.5× slower than the one the budget was first met on).
 NOTEBOOK_HARD_LIMIT_S = 2.5 * NOTEBOOK_BUDGET_S
 CELL_TIMEOUT_S = 300  # a single cell hung this long means something is broken
 KERNEL_NAME = "brdffit-test-venv"
