@@ -22,7 +22,7 @@ from nbclient import NotebookClient
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((REPO / "notebooks").glob("*.ipynb"))
-BUDGET_S = 120.0
+BUDGET_S = 120.0  # issue 7; = NOTEBOOK_BUDGET_S in tests/test_notebooks.py
 KERNEL = "brdffit-bench-venv"
 
 

@@ -254,7 +254,7 @@ def direction_to_spherical_np(w) -> tuple[np.ndarray, np.ndarray]:
 
 # The C library's atan2 and Python's hypot, element by element (``math``): numpy's
 # vectorised functions dispatch to AVX-512 code where the CPU has it, and its last bit can
-# differ (measured: the data/synthetic files written on an AVX-512 Xeon differed in 8–200
+# differ (measured: the data/synthetic files written on an AVX-512 Xeon differed in 8–687
 # angle fields per file when regenerated on an AVX2-only EPYC, the values in none; on that
 # EPYC numpy's atan2 equals math.atan2 on 10⁵ random directions).
 _ATAN2 = np.frompyfunc(math.atan2, 2, 1)
@@ -262,9 +262,10 @@ _HYPOT = np.frompyfunc(math.hypot, 2, 1)
 
 
 def direction_to_spherical_portable(w) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`direction_to_spherical_np` computed with the C library's atan2 and hypot: the
-    same bits on every x86-64 CPU, for files that must regenerate bit for bit (the writers;
-    ~0.2 µs per value, so not used where speed matters)."""
+    """:func:`direction_to_spherical_np` computed with ``math.atan2`` (the C library's) and
+    ``math.hypot`` (Python's own), element by element: no CPU-specific vector code, for files
+    that must regenerate bit for bit (the writers; ~0.2 µs per value, so not used where speed
+    matters)."""
     w = np.asarray(w, dtype=np.float64)
     x, y, z = w[..., 0], w[..., 1], w[..., 2]
     # np.asarray: frompyfunc gives object arrays (a Python float for a single direction)

@@ -151,9 +151,10 @@ def test_base_models_are_shared_but_results_own_their_parameters():
     a.params["kd"][0] = -1.0  # a result's arrays are its own
     b = brdffit.fit(meas, "cook-torrance", fixed=fixed, starts=1)
     np.testing.assert_array_equal(b.params["kd"], [0.3, 0.2])
-    assert F._prepare(meas, "cook-torrance", loss=None, fixed=fixed, init=None, starts=1,
-                      max_theta=None, weights=None, solver="lm", rtol=F.RTOL, atol=F.ATOL,
-                      max_steps=F.MAX_STEPS, subsample=F.SUBSAMPLE).base is \
-        F._prepare(meas, "cook-torrance", loss=None, fixed=fixed, init=None, starts=1,
-                   max_theta=None, weights=None, solver="lm", rtol=F.RTOL, atol=F.ATOL,
-                   max_steps=F.MAX_STEPS, subsample=F.SUBSAMPLE).base
+
+    def base():
+        return F._prepare(meas, "cook-torrance", loss=None, fixed=fixed, init=None, starts=1,
+                          max_theta=None, weights=None, solver="lm", rtol=F.RTOL,
+                          atol=F.ATOL, max_steps=F.MAX_STEPS, subsample=F.SUBSAMPLE).base
+
+    assert base() is base()  # one model for fits with the same values

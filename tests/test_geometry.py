@@ -110,8 +110,8 @@ def test_numpy_twins_match_the_jax_functions():
 
 
 def test_portable_spherical_angles_are_the_c_librarys_and_match_numpy():
-    # The file writers' angles: math.atan2/math.hypot element by element (the same bits on
-    # every x86-64 CPU), equal to the vectorised numpy twin to rounding.
+    # The file writers' angles: math.atan2/math.hypot element by element (no CPU-specific
+    # vector code), equal to the vectorised numpy twin to rounding.
     import math
 
     from brdffit._geometry import direction_to_spherical_np, direction_to_spherical_portable
