@@ -5,6 +5,10 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.brdffit-installed
 
+# Test workers (pytest-xdist): one per core, at most 4 (the largest test process peaked at
+# 3.6 GB RSS; the slowest file, the notebooks, bounds the wall time anyway).
+TEST_WORKERS ?= $(shell n=$$(nproc 2>/dev/null || echo 1); [ $$n -gt 4 ] && n=4; echo $$n)
+
 .PHONY: demo test test-slow bench bench-smoke synthetic golden lint clean
 
 $(STAMP): pyproject.toml
@@ -17,10 +21,10 @@ demo: $(STAMP)
 	$(BIN)/brdffit demo --output demo-output --force
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n auto --dist loadfile
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 test-slow: $(STAMP)
-	$(BIN)/python -m pytest -q -n auto --dist loadfile -m slow
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m slow
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/fit_speed.py

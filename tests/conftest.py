@@ -1,6 +1,6 @@
 """Shared fixtures and the suite's order. Importing brdffit turns on float64 (jax_enable_x64).
 
-``make test`` runs the suite on every core (pytest-xdist, ``-n auto --dist loadfile``: each
+``make test`` runs the suite on every core, up to 4 (pytest-xdist, ``--dist loadfile``: each
 test file stays on one worker, so its module fixtures run once). Files are handed out in
 collection order, so the files that take longest go first (longest-processing-time-first
 scheduling): one of them started last would leave the other workers idle at the end.
