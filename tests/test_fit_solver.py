@@ -7,6 +7,7 @@ per-component ``geometry`` is compared with the vector helpers it writes out; an
 subsample rows are checked to be evenly strided valid rows.
 """
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -50,8 +51,9 @@ def test_normal_equations_equal_the_jacobian_products(channels, loss, block, mon
     def r_of_u(u):
         return F._residual(lossf, F._model_from_u(cfg, base, u), d).reshape(-1)
 
-    J = jax.jacfwd(r_of_u)(u)
-    r = r_of_u(u)
+    # compiled, as in the fit program (eager, every op compiles on its own)
+    J = jax.jit(jax.jacfwd(r_of_u))(u)
+    r = jax.jit(r_of_u)(u)
     normal = S._NormalEquations(cfg, base, d)
     jtj, jtr = jax.jit(lambda u: normal(u))(u)
     scale = float(jnp.max(jnp.abs(J.T @ J)))
@@ -105,10 +107,12 @@ def test_grid_start_costs_are_the_costs_at_the_grid_starts(channels, loss):
     prob = _problem(channels, loss)
     cfg, base, d = prob.cfg, prob.base, prob.data
     assert F.LOSSES[loss].affine == (loss != "log")
-    u_grid, c_grid = ST._grid_starts(cfg, base, d, prob.grid_u)
+    # compiled, as in the fit program (eager, every op compiles on its own)
+    u_grid, c_grid = eqx.filter_jit(ST._grid_starts)(cfg, base, d, prob.grid_u)
     assert u_grid.shape == (len(prob.grid_u), cfg.n_free)
     lossf = F.LOSSES[cfg.loss]
-    exact = np.array([float(F._cost(lossf, F._model_from_u(cfg, base, u), d)) for u in u_grid])
+    cost_at = jax.jit(lambda u: F._cost(lossf, F._model_from_u(cfg, base, u), d))
+    exact = np.array([float(cost_at(u)) for u in u_grid])
     np.testing.assert_allclose(np.asarray(c_grid), exact, rtol=1e-9)
     assert np.min(exact) < np.max(exact)  # the grid points differ
 

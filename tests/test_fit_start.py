@@ -7,6 +7,7 @@ with fixed amplitudes and shape parameters, one and three channels, and the fact
 the lobe itself.
 """
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -54,10 +55,17 @@ def test_separable_grid_equals_the_generic_grid(model, loss, fixed, channels, be
     cfg, base, d, gu = prob.cfg, prob.base, prob.data, prob.grid_u
     if d.g is None:
         d = d._replace(g=geometry(prob.wi, prob.wo))
-    fast = ST._separable_grid_starts(cfg, base, d, gu)
+    # compiled, as in the fit program (eager, every op compiles on its own: these 8 cases
+    # took 34 s of calls instead of 18 s)
+    fast = eqx.filter_jit(ST._separable_grid_starts)(cfg, base, d, gu)
     assert fast is not None  # the shortcut applies here
-    cols = ST._grid_columns(cfg, base, d.g, gu, d.y.shape)
-    u0, c0 = ST._grid_starts(cfg, base, d, gu, cols)  # columns given: the generic path
+
+    @eqx.filter_jit
+    def generic(cfg, base, d, gu):
+        cols = ST._grid_columns(cfg, base, d.g, gu, d.y.shape)
+        return ST._grid_starts(cfg, base, d, gu, cols)  # columns given: the generic path
+
+    u0, c0 = generic(cfg, base, d, gu)
     u, c = fast
     assert u.shape == u0.shape and c.shape == c0.shape == (gu.shape[0],)
     np.testing.assert_allclose(np.asarray(c), np.asarray(c0), rtol=1e-10)
