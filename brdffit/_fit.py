@@ -100,6 +100,7 @@ from ._measurement import Measurement
 from ._models import AbstractBRDF, make_model, model_class, suggest
 from ._models.base import AbstractLobeBRDF
 from ._result import ComparisonResult, Deferred, FitResult
+from ._xla import compiler_options, filter_jit, jit
 
 # --- solver configuration (named once) ----------------------------------------------------
 SOLVERS = ("lm", "gauss-newton", "dogleg")
@@ -269,7 +270,7 @@ def _finish(cfg: _Config, base: AbstractBRDF, d: _Data, u_f, ok_f, H_u, res_f, s
     }
 
 
-_program = eqx.filter_jit(_program_body)
+_program = filter_jit(_program_body)
 
 # --- the single-fit program, serialised (jax.export) next to the compilation cache ---------
 # A one-off fit (the CLI, one file) of at most this many samples finds its starts on all
@@ -324,15 +325,15 @@ def _run_program(prob: "_Problem") -> dict:
             # 0 compiles it faster (measured, N = 10⁴: 2.8 → 2.1 s) for ~30 ms more per fit.
             # Large data keep the default (the fit itself dominates there).
             small = cfg.n_total <= FAST_COMPILE_N
-            opts = {"xla_backend_optimization_level": 0} if small else None
-            call = _EXPORTED[key] = jax.jit(exp.call, compiler_options=opts)
+            opts = {"xla_backend_optimization_level": 0} if small else {}
+            call = _EXPORTED[key] = jax.jit(exp.call, compiler_options=compiler_options(**opts))
         return call(*leaves)
     except Exception:  # noqa: BLE001 — a cache problem must never fail a fit
         return traced()
 
 
 # once per measurement, compiled (eager ops are slow), only the fields the model reads
-_geometry_jit = jax.jit(geometry, static_argnames="fields")
+_geometry_jit = jit(geometry, static_argnames="fields")
 _GEOMETRY_FIELDS: dict = {}  # model pytree structure → the Geometry fields it reads
 
 
@@ -369,7 +370,7 @@ def _geometry_fields(model: AbstractBRDF) -> tuple[str, ...]:
 
 
 
-@eqx.filter_jit
+@filter_jit
 def _program_geometry(cfg: _Config, base, d: _Data, grid_u, extra_u, wi, wo, sub_rows=None):
     """:func:`_program_body` with the geometry computed inside the program (``d.g`` None):
     one compiled program less, and XLA computes only the fields the model uses."""
@@ -383,7 +384,7 @@ def _pooled(cfg: _Config, lanes: int) -> bool:
     return lanes > 0 and cfg.n_sub >= cfg.n_total and cfg.n_free > 0
 
 
-@eqx.filter_jit
+@filter_jit
 def _program_many(cfg: _Config, base, shared, batched, grid_u, extra_u, chunk: int,
                   lanes: int = 0):
     """The same program over a batch.

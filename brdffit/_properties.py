@@ -7,11 +7,11 @@ Each check evaluates the model on a deterministic set of directions and returns 
 import dataclasses
 import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ._geometry import rotate_z, spherical_to_direction
+from ._xla import jit
 
 RECIPROCITY_RTOL = 1e-6  # |f(i,o) − f(o,i)| / max(|f|) allowed for a reciprocal model
 ISOTROPY_RTOL = 1e-6
@@ -87,7 +87,7 @@ def directional_albedo(model, wo, order: int = 12, *, fixed: str = "wo") -> np.n
     return np.asarray(np.sum(W * f))
 
 
-@jax.jit
+@jit
 def _eval(model, wi, wo):
     return model(wi, wo)
 

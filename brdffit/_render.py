@@ -292,7 +292,9 @@ def _evaluator(brdf) -> tuple[Callable[[np.ndarray, np.ndarray], np.ndarray], in
     global _JIT_CALL
     if isinstance(brdf, eqx.Module):
         if _JIT_CALL is None:
-            _JIT_CALL = eqx.filter_jit(lambda model, wi, wo: model(wi, wo))
+            from ._xla import filter_jit
+
+            _JIT_CALL = filter_jit(lambda model, wi, wo: model(wi, wo))
 
         def call(wi, wo):
             m = wi.shape[0]

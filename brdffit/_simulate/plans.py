@@ -23,12 +23,12 @@ import abc
 import dataclasses
 from typing import Any
 
-import jax
 import numpy as np
 
 from .._geometry import from_half_diff, spherical_to_direction
+from .._xla import jit
 
-_from_half_diff = jax.jit(from_half_diff)  # one compile per grid size, not one per jnp op
+_from_half_diff = jit(from_half_diff)  # one compile per grid size, not one per jnp op
 
 PLACEHOLDER = np.array([0.0, 0.0, 1.0])  # ωi = ωo of a row that holds no sample
 EPS_TANGENT = 1e-12  # |t|² below this: the reference axis is parallel to the normal

@@ -23,12 +23,12 @@ import dataclasses
 from collections.abc import Callable
 from typing import Any
 
-import equinox as eqx
 import numpy as np
 
 from .._measurement import Measurement
 from .._models import AbstractBRDF
 from .._version import __version__
+from .._xla import filter_jit
 from .instrument import (
     Budget,
     Gonioreflectometer,
@@ -47,7 +47,7 @@ VAR_FLOOR_E2 = 1.0  # with shot noise, a zero count still carries ~1 e⁻ of unc
 _STREAMS = ("jitter", "calibration", "shot", "read")
 
 
-@eqx.filter_jit
+@filter_jit
 def _evaluate(model: AbstractBRDF, wi, wo):
     """f_r of ``model`` at pairs (n, 3): jit-compiled once per model class and chunk shape."""
     return model(wi, wo)

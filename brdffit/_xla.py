@@ -1,0 +1,99 @@
+"""XLA compiler options for brdffit's compiled programs, and the ``jit`` wrappers that apply them.
+
+On the CPU, XLA (jaxlib 0.10) lowers fused element-wise code with its newer MLIR "fusion
+emitters" by default. brdffit's programs — a model evaluated over N samples inside a solver's
+while-loop — compile 2–4× faster with the older loop emitters
+(``xla_cpu_use_fusion_emitters=False``), and measured no slower, mostly faster, to run
+(EPYC VM, 2 cores, cook-torrance, one process each, the same results to the printed digits):
+
+============================  ====================  ====================
+case                          fusion emitters (XLA   loop emitters
+                              default)               (brdffit)
+============================  ====================  ====================
+CLI fit program, N = 10⁴      2.5–2.9 s compile      0.94–1.0 s compile
+fit N = 10³ / 10⁵ (steady)    5.6 ms / 29.8 ms       4.1 ms / 23.1 ms
+fit N = 1.458·10⁶ (steady)    509 ms                 335 ms
+``fit_many`` 1 024 × 10³      2 908 fits/s           3 236 fits/s
+============================  ====================  ====================
+
+The options go to brdffit's own ``jax.jit`` calls only (``compiler_options=``), never to
+``XLA_FLAGS``: jax code of the user's in the same process compiles as it would without
+brdffit. They are used only on the CPU backend and only where this jaxlib accepts them (one
+tiny probe compile per process): a jaxlib that drops the option compiles with its defaults.
+``BRDFFIT_XLA_DEFAULTS=1`` in the environment turns them off (XLA's defaults everywhere).
+"""
+
+import os
+from typing import Any
+
+import jax
+
+CPU_OPTIONS: dict[str, Any] = {"xla_cpu_use_fusion_emitters": False}
+DEFAULTS_ENV = "BRDFFIT_XLA_DEFAULTS"  # set to 1: compile with XLA's default options
+_CHOSEN: list[dict[str, Any]] = []  # the options this process uses, decided once
+
+
+def compiler_options(**extra: Any) -> dict[str, Any] | None:
+    """The options for one of brdffit's programs: :data:`CPU_OPTIONS` where they apply (CPU
+    backend, accepted by this jaxlib, not turned off by ``BRDFFIT_XLA_DEFAULTS``), plus
+    ``extra``; ``None`` when there are none."""
+    if not _CHOSEN:
+        _CHOSEN.append(_probe())
+    opts = {**_CHOSEN[0], **extra}
+    return opts or None
+
+
+def _probe() -> dict[str, Any]:
+    if os.environ.get(DEFAULTS_ENV, "").strip() not in ("", "0"):
+        return {}
+    try:
+        if jax.default_backend() != "cpu":
+            return {}
+        # An option this jaxlib does not know fails at compile time ("No such compile
+        # option"): try it on a one-op program.
+        jax.jit(lambda x: x + 1, compiler_options=CPU_OPTIONS).lower(1.0).compile()
+    except Exception:  # noqa: BLE001 — unknown option or no backend: XLA's defaults
+        return {}
+    return dict(CPU_OPTIONS)
+
+
+class _LazyJit:
+    """``jit(fun, compiler_options=compiler_options(), **kw)``, built at the first call (the
+    backend, and so the options, are known only then); other attributes (``lower``, …) are
+    those of the built function."""
+
+    def __init__(self, make, fun, kw):
+        self._make, self._fun, self._kw, self._jitted = make, fun, kw, None
+        self.__wrapped__ = fun
+        self.__doc__ = getattr(fun, "__doc__", None)
+        self.__name__ = getattr(fun, "__name__", "jitted")
+
+    def _get(self):
+        if self._jitted is None:
+            self._jitted = self._make(self._fun, compiler_options=compiler_options(),
+                                      **self._kw)
+        return self._jitted
+
+    def __call__(self, *args, **kwargs):
+        return self._get()(*args, **kwargs)
+
+    def __getattr__(self, name):
+        if name.startswith("_"):
+            raise AttributeError(name)
+        return getattr(self._get(), name)
+
+
+def jit(fun=None, **kw):
+    """``jax.jit`` with brdffit's compiler options (usable as ``@jit`` or ``jit(f, ...)``)."""
+    if fun is None:
+        return lambda f: _LazyJit(jax.jit, f, kw)
+    return _LazyJit(jax.jit, fun, kw)
+
+
+def filter_jit(fun=None, **kw):
+    """``equinox.filter_jit`` with brdffit's compiler options (as ``@filter_jit`` or a call)."""
+    import equinox as eqx
+
+    if fun is None:
+        return lambda f: _LazyJit(eqx.filter_jit, f, kw)
+    return _LazyJit(eqx.filter_jit, fun, kw)
