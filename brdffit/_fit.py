@@ -42,9 +42,11 @@ model f_r(ωi → ωo; p) minimising ½ Σ r(f_model, f_meas)² for a residual r
    ``lax.map``.
 
 The parts live in small modules: ``_fit_problem`` (the static description and the flat
-parameter vector), ``_fit_start`` (item 3), ``_fit_solver`` (item 4) and ``_fit_cache``
-(the serialised program of item 5); this module assembles the program, prepares problems
-from measurements, turns outputs into results and holds the public API.
+parameter vector), ``_fit_start`` (item 3), ``_fit_normal`` (JᵀJ and Jᵀr of item 4),
+``_fit_solver`` (the optimistix solver of item 4, imported only where a program is traced),
+``_fit_cache`` (the serialised program of item 5) and ``_xla`` (the compiler options every
+program is compiled with); this module assembles the program, prepares problems from
+measurements, turns outputs into results and holds the public API.
 
 Uncertainties: with J the Jacobian of the residuals with respect to the *physical* free
 parameters at the optimum, Cov = s² (JᵀJ)⁻¹ with s² = 1 for the noise-normalised ``chi2``
@@ -65,12 +67,12 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 from jaxtyping import Array
 
 from ._constraints import Param
 from ._fit_cache import _EXPORTED, _export_dir, _export_key, _load_or_export
 from ._fit_cache import EXPORT_SUBDIR as EXPORT_SUBDIR  # re-exported (tests)
+from ._fit_normal import _normal_equations
 from ._fit_problem import (
     _Config,
     _cost,
@@ -83,7 +85,6 @@ from ._fit_problem import (
     _Slot,
     _u_to_x,
 )
-from ._fit_solver import _normal_equations, _solve, _solve_pool
 from ._fit_start import (
     _exact_quadratic,
     _grid_columns,
@@ -161,6 +162,8 @@ def _program_body(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u, extra_u, c
     ``sub_rows``: the start-finding subsample's rows (:func:`_subsample_rows`), required
     when ``cfg.n_sub < cfg.n_total``.
     """
+    from ._fit_solver import _solve  # optimistix: imported only where a program is traced
+
     one_stage = cfg.n_sub >= cfg.n_total
     if one_stage:
         sub = d
@@ -424,6 +427,8 @@ def _program_many(cfg: _Config, base, shared, batched, grid_u, extra_u, chunk: i
     pool = _Data(shared["g"] if cfg.shared_geometry else batched["g"], batched["y"],
                  batched["sigma"], shared["cos_i"] if cfg.shared_geometry else batched["cos_i"],
                  batched["weight"], batched["mask"])
+    from ._fit_solver import _solve_pool  # optimistix: imported where a program is traced
+
     u, res, steps, jtj = _solve_pool(cfg, base, pool, u0.reshape(b * n_st, p), lanes,
                                      per_item_geometry=not cfg.shared_geometry, group=n_st)
     keep_jtj = cfg.solver == "lm"  # the pool has a free parameter (_pooled)
@@ -866,6 +871,14 @@ def _diagnose(prob: _Problem, x: np.ndarray, ident: np.ndarray, se: np.ndarray,
     return out
 
 
+def _solver_message(code: int) -> str:
+    """The first line of optimistix's message for a solver result code (imported here, not
+    at module level: a process running a stored program need not import optimistix)."""
+    import optimistix as optx
+
+    return optx.RESULTS._index_to_message[code].split("\n")[0]
+
+
 def _fitted_model(base: AbstractBRDF, cfg: _Config, x: np.ndarray) -> AbstractBRDF:
     """The model with the fitted flat parameters ``x`` (host values) set."""
     return _set(base, [s.name for s in cfg.slots], [
@@ -954,8 +967,7 @@ def _results_from(prob: _Problem, out: dict, wall: float, masks, ys, sigmas, cos
             msg = f"converged after {steps_l[i]} {converged_msg}"
         else:
             code = codes_l[i]
-            why = (optx.RESULTS._index_to_message[code].split("\n")[0] if code
-                   else "non-finite cost")
+            why = _solver_message(code) if code else "non-finite cost"
             msg = f"did not converge after {steps_l[i]} steps: {why} {FAILURE_HINTS}"
         if notes_all[i]:
             msg += "; note: " + "; ".join(notes_all[i])

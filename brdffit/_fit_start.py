@@ -13,8 +13,8 @@ import numpy as np
 from jaxtyping import Array
 
 from ._constraints import Param
+from ._fit_normal import _slot_tangents
 from ._fit_problem import _Config, _Data, _set, _slot_value
-from ._fit_solver import _slot_tangents
 from ._geometry import Geometry
 from ._losses import LOSSES
 from ._models import AbstractBRDF

@@ -1,6 +1,10 @@
 """The serialised fit program (jax.export under the compilation cache dir) gives the traced
 program's results, and a stored program is really reused by a later load."""
 
+import pathlib
+import subprocess
+import sys
+
 import jax
 import numpy as np
 import pytest
@@ -41,11 +45,11 @@ def fits(tmp_path_factory):
     finally:
         jax.config.update("jax_compilation_cache_dir", old)
         _fit._EXPORTED.clear()
-    return plain, exported, loaded, files, n_loaded
+    return plain, exported, loaded, files, n_loaded, cache
 
 
 def test_program_is_stored_once(fits):
-    files, n_loaded = fits[3:]
+    files, n_loaded = fits[3:5]
     assert len(files) == 1 and files[0].stat().st_size > 0
     assert n_loaded == 1
 
@@ -58,3 +62,23 @@ def test_serialised_program_matches_traced(fits):
             assert r.params[k] == pytest.approx(v, rel=REL), k
             assert r.stderr[k] == pytest.approx(plain.stderr[k], rel=REL), k
         assert r.cost == pytest.approx(plain.cost, rel=REL)
+
+
+def test_stored_program_runs_without_importing_optimistix(fits):
+    # A fresh process fitting the same data finds the stored program: it runs it without
+    # tracing, so it never imports optimistix or lineax (~0.3 s of a warm CLI's start-up).
+    script = (
+        "import sys, jax\n"
+        "jax.config.update('jax_compilation_cache_dir', sys.argv[1])\n"
+        "from brdffit import _fit\n"
+        "from tests.test_fit_export import _data\n"
+        "import brdffit\n"
+        "r = brdffit.fit(_data(), 'cook-torrance')\n"
+        "print(r.converged, len(_fit._EXPORTED), 'optimistix' in sys.modules,"
+        " 'lineax' in sys.modules)\n"
+    )
+    root = pathlib.Path(__file__).resolve().parents[1]
+    p = subprocess.run([sys.executable, "-c", script, str(fits[5])], cwd=root,
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split() == ["True", "1", "False", "False"], p.stdout + p.stderr

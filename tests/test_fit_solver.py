@@ -15,6 +15,7 @@ import pytest
 
 import brdffit
 import brdffit._fit as F  # noqa: N812
+import brdffit._fit_normal as NE  # noqa: N812
 import brdffit._fit_solver as S  # noqa: N812
 from brdffit._geometry import direction_to_spherical, dot, half_vector, reflect
 from tests.helpers import random_hemisphere_pairs
@@ -44,7 +45,7 @@ def test_normal_equations_equal_the_jacobian_products(channels, loss, block, mon
     prob = _problem(channels, loss)
     cfg, base, d = prob.cfg, prob.base, prob.data
     if block is not None:  # N = 300 rows: 4 blocks in the scan and a remainder of 44
-        monkeypatch.setattr(S, "NORMAL_BLOCK", block)
+        monkeypatch.setattr(NE, "NORMAL_BLOCK", block)
     u = jnp.asarray(np.linspace(-0.9, 0.4, cfg.n_free))
     lossf = F.LOSSES[cfg.loss]
 
@@ -54,7 +55,7 @@ def test_normal_equations_equal_the_jacobian_products(channels, loss, block, mon
     # compiled, as in the fit program (eager, every op compiles on its own)
     J = jax.jit(jax.jacfwd(r_of_u))(u)
     r = jax.jit(r_of_u)(u)
-    normal = S._NormalEquations(cfg, base, d)
+    normal = NE._NormalEquations(cfg, base, d)
     jtj, jtr = jax.jit(lambda u: normal(u))(u)
     scale = float(jnp.max(jnp.abs(J.T @ J)))
     np.testing.assert_allclose(np.asarray(jtj), np.asarray(J.T @ J), rtol=0, atol=1e-12 * scale)
@@ -204,10 +205,10 @@ def test_closed_form_tangents_equal_forward_mode(model, channels, fixed, monkeyp
                       atol=F.ATOL, max_steps=F.MAX_STEPS, subsample=F.SUBSAMPLE)
     cfg, base, d = prob.cfg, prob.base, prob.data
     model = F._model_from_u(cfg, base, jnp.asarray(np.linspace(-0.7, 0.5, cfg.n_free)))
-    assert S._lobe_slot_tangents(cfg, model, d.g, d.y.shape) is not None  # the closed form is taken
-    f, T = S._slot_tangents(cfg, model, d.g, d.y.shape)
-    monkeypatch.setattr(S, "_lobe_slot_tangents", lambda *a: None)  # forward mode
-    f0, T0 = S._slot_tangents(cfg, model, d.g, d.y.shape)
+    assert NE._lobe_slot_tangents(cfg, model, d.g, d.y.shape) is not None  # closed form taken
+    f, T = NE._slot_tangents(cfg, model, d.g, d.y.shape)
+    monkeypatch.setattr(NE, "_lobe_slot_tangents", lambda *a: None)  # forward mode
+    f0, T0 = NE._slot_tangents(cfg, model, d.g, d.y.shape)
     np.testing.assert_allclose(np.asarray(f), np.asarray(f0), rtol=1e-15)  # to the last bit
     assert len(T) == len(T0) == len(cfg.slots)
     for t, t0 in zip(T, T0, strict=True):
@@ -228,9 +229,9 @@ def test_no_closed_form_tangents_for_a_lobe_model_with_its_own_evaluate():
     prob = _problem(1, "relative")
     cfg, d = prob.cfg, prob.data
     model = Doubled(kd=0.3, ks=0.5, m=0.2, eta=1.5)
-    assert S._lobe_slot_tangents(cfg, model, d.g, d.y.shape) is None
-    f, T = S._slot_tangents(cfg, model, d.g, d.y.shape)
-    f1, T1 = S._slot_tangents(cfg, CookTorrance(kd=0.3, ks=0.5, m=0.2, eta=1.5), d.g,
+    assert NE._lobe_slot_tangents(cfg, model, d.g, d.y.shape) is None
+    f, T = NE._slot_tangents(cfg, model, d.g, d.y.shape)
+    f1, T1 = NE._slot_tangents(cfg, CookTorrance(kd=0.3, ks=0.5, m=0.2, eta=1.5), d.g,
                               d.y.shape)
     np.testing.assert_allclose(np.asarray(f), 2.0 * np.asarray(f1), rtol=1e-14)
     for t, t1 in zip(T, T1, strict=True):

@@ -105,7 +105,7 @@ class AbstractLobeBRDF(AbstractBRDF):
     def lobe_partials(self, g: Geometry) -> tuple[Array, dict] | None:
         """(lobe, {shape parameter: ∂lobe/∂parameter}) in closed form, or None (the default:
         the fitter takes forward-mode derivatives of :meth:`evaluate`). Used for the fit's
-        Jacobian (``_fit_solver._slot_tangents``, with this class's ``evaluate``); must equal
+        Jacobian (``_fit_normal._slot_tangents``, with this class's ``evaluate``); must equal
         those derivatives."""
         return None
 
