@@ -31,7 +31,10 @@ model f_r(ωi → ωo; p) minimising ½ Σ r(f_model, f_meas)² for a residual r
    Jᵀr are exact (forward-mode JAX) and assembled from one tangent per parameter *slot*
    (kd, ks, m, η — not per channel) and the loss's elementwise slope, streamed over blocks
    of samples, so the N×P Jacobian is never stored and the loop state holds no model
-   intermediates. Gauss–Newton and Dogleg (stock optimistix) are selectable.
+   intermediates. Gauss–Newton and Dogleg (stock optimistix) are selectable. The solver's
+   ``init``/``step``/``terminate`` run in one ``lax.while_loop`` of brdffit's
+   (``_fit_solver._solve_lanes``, all starts of a fit stepped together), as optimistix's
+   ``iterative_solve`` runs them; it traces in half the time of ``vmap(least_squares)``.
 5. **One compile** per (model, data shape, options): starts, batch of solves, refinement and
    the final Jacobian are one ``eqx.filter_jit`` program. :func:`fit_many` compiles one
    program for a whole batch, not a Python loop of compiles nor a ``vmap`` of whole
@@ -162,7 +165,7 @@ def _program_body(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u, extra_u, c
     ``sub_rows``: the start-finding subsample's rows (:func:`_subsample_rows`), required
     when ``cfg.n_sub < cfg.n_total``.
     """
-    from ._fit_solver import _solve  # optimistix: imported only where a program is traced
+    from ._fit_solver import _solve, _solve_lanes  # optimistix: where a program is traced
 
     one_stage = cfg.n_sub >= cfg.n_total
     if one_stage:
@@ -170,22 +173,22 @@ def _program_body(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u, extra_u, c
     else:  # rows chosen on the host (_subsample_rows)
         sub = jax.tree_util.tree_map(lambda a: a[sub_rows], d)
     u0 = _start_points(cfg, base, sub, grid_u, extra_u, columns)
-    # The starts run vectorised (vmap: one while-loop whose steps serve every start; each
-    # runs until the slowest stops, their per-step overhead is shared). Measured against
-    # lax.map (one start after another): N = 10³ 7.5 → 6.8 ms, 10⁴ 15.4 → 13.8, 10⁵ 45 → 39.
+    # The starts run vectorised (one while-loop whose steps serve every start, _solve_lanes;
+    # each runs until the slowest stops, their per-step overhead is shared). Measured
+    # (as a vmap of whole solves) against lax.map (one start after another): N = 10³ 7.5 →
+    # 6.8 ms, 10⁴ 15.4 → 13.8, 10⁵ 45 → 39.
     # Starts on a subsample only need their basin: its optimum differs from the full data's
     # by sampling noise far above RTOL, so they stop at the looser START_RTOL.
     keep_jtj = cfg.solver == "lm" and cfg.n_free > 0  # the LM descent holds JᵀJ (reused below)
     cfg_s = cfg if one_stage else dataclasses.replace(
         cfg, rtol=max(cfg.rtol, START_RTOL), atol=max(cfg.atol, START_ATOL))
-    out_s = jax.vmap(lambda u: _solve(cfg_s, base, sub, u, with_jtj=one_stage and keep_jtj))(u0)
+    out_s = _solve_lanes(cfg_s, base, sub, u0, with_jtj=one_stage and keep_jtj)
     u_s, res_s, steps_s = out_s[:3]
     u_b, best, ok_b = _best_start(cfg, base, sub, u0, u_s)
     if not one_stage:
-        if keep_jtj:
-            u_f, res_f, steps_f, H_u = _solve(cfg, base, d, u_b, with_jtj=True)
-        else:
-            (u_f, res_f, steps_f), H_u = _solve(cfg, base, d, u_b), None
+        out_f = _solve(cfg, base, d, u_b, with_jtj=keep_jtj)
+        u_f, res_f, steps_f = out_f[:3]
+        H_u = out_f[3] if keep_jtj else None
         ok_f = jnp.all(jnp.isfinite(u_f))
         u_f = jnp.where(ok_f, u_f, u_b)
         steps_start = steps_s[best]

@@ -238,21 +238,99 @@ def _solver_fn(cfg: _Config, base: AbstractBRDF, d: _Data):
 def _solve(cfg: _Config, base: AbstractBRDF, d: _Data, u0: Array, with_jtj: bool = False):
     """One least-squares solve from ``u0``: (u, result code, steps), and with ``with_jtj``
     (LM only) JᵀJ of the residuals w.r.t. u at the returned point (the solver's last
-    accepted point, whose normal matrix the LM descent keeps).
+    accepted point, whose normal matrix the LM descent keeps). :func:`_solve_lanes` with
+    one start.
 
-    The function handed to optimistix is :func:`_solver_fn`: for LM the residuals and the
+    The function handed to the solver is :func:`_solver_fn`: for LM the residuals and the
     normal equations of each trial point from one evaluation (nothing of the model is kept
     in the loop state); for the other solvers the rematerialised residual.
     """
+    return tuple(a[0] for a in _solve_lanes(cfg, base, d, u0[None], with_jtj))
+
+
+def _solve_lanes(cfg: _Config, base: AbstractBRDF, d: _Data, u0: Array, with_jtj: bool = False):
+    """Solves of one problem from S starts ``u0`` (S, P), stepped together: per start what
+    :func:`_solve` returns, stacked (u (S, P), result codes (S,), steps (S,), with
+    ``with_jtj`` (LM) JᵀJ (S, P, P)).
+
+    The same solves as ``vmap(_solve)`` (each start stops where its own solve stops, the
+    others run on), composed from the solver's own ``init``/``step``/``terminate``
+    vmapped over the starts inside one ``lax.while_loop``, exactly as optimistix's
+    ``iterative_solve`` calls them for one problem. What it leaves out is only tracing
+    work: a ``vmap`` of whole ``least_squares`` calls re-traces the while-loop's body under
+    batching until the batched carry settles, and ``optx.least_squares``'s differentiable
+    wrapper (implicit adjoint, closure conversion) is of no use to a fit nothing
+    differentiates through. Measured on the CLI's program (N = 10⁴, one stage, 4 starts):
+    tracing 0.93–1.10 → 0.55 s, a cold ``brdffit fit`` 6.4–7.1 → 5.0–6.1 s; the results
+    are bit-identical to ``vmap`` of ``least_squares`` (tests/test_fit_solver.py).
+    """
+    s, p = u0.shape
     if cfg.n_free == 0:
-        return u0, jnp.array(0, dtype=jnp.int32), jnp.array(0)
+        return u0, jnp.zeros(s, jnp.int32), jnp.zeros(s, jnp.int32)
     assert not with_jtj or cfg.solver == "lm"
-    sol = optx.least_squares(_solver_fn(cfg, base, d), _make_solver(cfg), u0,
-                             has_aux=True, max_steps=cfg.max_steps, throw=False)
-    out = sol.value, jnp.asarray(sol.result._value, dtype=jnp.int32), sol.stats["num_steps"]
+    solver = _make_solver(cfg)
+    fn = _solver_fn(cfg, base, d)
+    tags: frozenset = frozenset()
+    options: dict = {}
+    f_struct = jax.ShapeDtypeStruct((d.y.size,), u0.dtype)
+    aux_struct = ((jax.ShapeDtypeStruct((p, p), u0.dtype), jax.ShapeDtypeStruct((p,), u0.dtype))
+                  if cfg.solver == "lm" else None)
+    code = lambda r: jnp.asarray(r._value, dtype=jnp.int32)  # noqa: E731
+    ok_code = code(optx.RESULTS.successful)
+
+    def terminate(u, state):
+        term, res = solver.terminate(fn, u, None, options, state, tags)
+        return term, code(optx.RESULTS.where(jnp.all(jnp.isfinite(u)), res,
+                                             optx.RESULTS.nonfinite))
+
+    def init(u):
+        state = solver.init(fn, u, None, options, f_struct, aux_struct, tags)
+        return (state, *terminate(u, state))
+
+    def step(u, state):
+        u_new, state_new, _ = solver.step(fn, u, None, options, state, tags)
+        return (u_new, state_new, *terminate(u, state_new))
+
+    # filter_vmap: the solver state also holds non-array parts (the linearisation's jaxpr).
+    # One start: no vmap (a vmap of size 1 measured 2× slower at MERL size).
+    state0, term0, res0 = _over_lanes(init, s)(u0)
+    dyn0, static = eqx.partition(state0, eqx.is_array)
+    step_all = _over_lanes(step, s)
+
+    def running(c):
+        _, steps, _, term, res = c
+        return ~term & (res == ok_code) & (steps < cfg.max_steps)
+
+    def body(c):
+        u, steps, dyn, term, res = c
+        u_n, state_n, term_n, res_n = step_all(u, eqx.combine(dyn, static))
+        go = running(c)
+        pick = lambda new, old: jnp.where(  # noqa: E731
+            go.reshape(go.shape + (1,) * (jnp.ndim(old) - 1)), new, old)
+        dyn_n = jax.tree_util.tree_map(pick, eqx.partition(state_n, eqx.is_array)[0], dyn)
+        return (pick(u_n, u), steps + go, dyn_n, pick(term_n, term), pick(res_n, res))
+
+    c0 = (u0, jnp.zeros(s, jnp.int32), dyn0, term0, res0)
+    u, steps, dyn, term, res = jax.lax.while_loop(lambda c: jnp.any(running(c)), body, c0)
+    res = jnp.where((res == ok_code) & ~term, code(optx.RESULTS.nonlinear_max_steps_reached),
+                    res)
     if with_jtj:
-        return (*out, sol.state.descent_state.jtj)
-    return out
+        return u, res, steps, eqx.combine(dyn, static).descent_state.jtj
+    return u, res, steps
+
+
+def _over_lanes(f, lanes: int):
+    """``f`` mapped over the leading axis of every array argument and output: vmapped for
+    several lanes; for one, called on the squeezed arrays (outputs given the axis back)."""
+    if lanes > 1:
+        return eqx.filter_vmap(f)
+    lift = lambda t, g: jax.tree_util.tree_map(lambda a: g(a) if eqx.is_array(a) else a, t)  # noqa: E731
+
+    def one(*args):
+        out = f(*lift(args, lambda a: a[0]))
+        return lift(out, lambda a: a[None])
+
+    return one
 
 
 # --- many independent solves: a pool of vectorised lanes ------------------------------------

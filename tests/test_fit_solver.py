@@ -7,6 +7,8 @@ per-component ``geometry`` is compared with the vector helpers it writes out; an
 subsample rows are checked to be evenly strided valid rows.
 """
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -67,6 +69,41 @@ def test_normal_equations_equal_the_jacobian_products(channels, loss, block, mon
     np.testing.assert_allclose(np.asarray(r_f), np.asarray(r), rtol=1e-13, atol=1e-15)
     np.testing.assert_allclose(np.asarray(jtj_f), np.asarray(jtj), rtol=1e-13)
     np.testing.assert_allclose(np.asarray(jtr_f), np.asarray(jtr), rtol=1e-13, atol=1e-15)
+
+
+@pytest.mark.parametrize("channels,loss,solver,max_steps", [
+    (1, "relative", "lm", None), (3, "chi2", "lm", 6), (1, "log", "dogleg", None),
+])
+def test_lanes_reproduce_optimistix_least_squares(channels, loss, solver, max_steps):
+    # brdffit's own loop over the solver's init/step/terminate (all starts stepped
+    # together) is optimistix's iterative_solve for each start: the same points, result
+    # codes (max_steps 6: "max steps reached" for some), step counts and JᵀJ, to the bit.
+    import optimistix as optx
+
+    prob = _problem(channels, loss)
+    cfg = dataclasses.replace(prob.cfg, solver=solver,
+                              max_steps=max_steps or prob.cfg.max_steps)
+    base, d = prob.base, prob.data
+    if d.g is None:
+        d = d._replace(g=brdffit.geometry(prob.wi, prob.wo))
+    u0 = jnp.asarray(np.random.default_rng(1).normal(scale=0.7, size=(5, cfg.n_free)))
+    lm = solver == "lm"
+
+    def one(u, d):
+        sol = optx.least_squares(S._solver_fn(cfg, base, d), S._make_solver(cfg), u,
+                                 has_aux=True, max_steps=cfg.max_steps, throw=False)
+        out = (sol.value, jnp.asarray(sol.result._value, dtype=jnp.int32),
+               sol.stats["num_steps"])
+        return (*out, sol.state.descent_state.jtj) if lm else out
+
+    # all starts together (vmap: XLA vectorises them alike), then one start on its own
+    ref = jax.jit(jax.vmap(one, in_axes=(0, None)))(u0, d)
+    lanes = jax.jit(lambda u0, d: S._solve_lanes(cfg, base, d, u0, with_jtj=lm))(u0, d)
+    ref_1 = jax.jit(one)(u0[2], d)
+    single = jax.jit(lambda u, d: S._solve(cfg, base, d, u, with_jtj=lm))(u0[2], d)
+    for a, b in zip(ref + ref_1, lanes + single, strict=True):
+        np.testing.assert_array_equal(np.asarray(b), np.asarray(a))
+    assert max_steps is None or np.any(np.asarray(ref[1]) != 0)  # some ran out of steps
 
 
 def test_geometry_equals_the_vector_helpers():
