@@ -287,7 +287,6 @@ ONE_OFF_SINGLE_STAGE_N = 16384
 # program less: what matters for small one-off fits); above it by its own jitted call, which
 # measured faster in steady state (N = 10⁵: 26 + 2 ms instead of 34–38 ms; equal at MERL size).
 DEFER_GEOMETRY_N = 32768
-FAST_COMPILE_N = 32768  # up to this many samples, the cached program compiles fast
 def _run_program(prob: "_Problem") -> dict:
     """:func:`_program`, or its serialised copy from the cache dir (skips tracing it).
 
@@ -327,12 +326,12 @@ def _run_program(prob: "_Problem") -> dict:
                 return _program_body(cfg, b, d, gu, eu, sub_rows=rows)
 
             exp = _load_or_export(os.path.join(folder, key + ".jaxexport"), flat, leaves)
-            # Small data: compiling dominates a one-off fit; XLA's backend optimisation level
-            # 0 compiles it faster (measured, N = 10⁴: 2.8 → 2.1 s) for ~30 ms more per fit.
-            # Large data keep the default (the fit itself dominates there).
-            small = cfg.n_total <= FAST_COMPILE_N
-            opts = {"xla_backend_optimization_level": 0} if small else {}
-            call = _EXPORTED[key] = jax.jit(exp.call, compiler_options=compiler_options(**opts))
+            # The same compiler options as the traced program: the same numbers with and
+            # without the cache. (XLA's backend optimisation level 0, which earlier passes
+            # used here for small data, compiled ~0.6–1 s faster but changed the rounding:
+            # a Phong fit of data/synthetic/phong-plastic-in-plane-noisy.csv then ended at
+            # cost 80.5 instead of 24.9.)
+            call = _EXPORTED[key] = jax.jit(exp.call, compiler_options=compiler_options())
         return call(*leaves)
     except Exception:  # noqa: BLE001 — a cache problem must never fail a fit
         return traced()

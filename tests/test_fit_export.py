@@ -13,7 +13,6 @@ import brdffit
 from brdffit import _fit
 
 N = 6000  # > SUBSAMPLE: the subsample stage and the reused final JᵀJ are both exercised
-REL = 1e-6  # parameters and standard errors, serialised vs traced program
 
 
 def _data() -> brdffit.Measurement:
@@ -55,13 +54,17 @@ def test_program_is_stored_once(fits):
 
 
 def test_serialised_program_matches_traced(fits):
+    # Compiled with the same options, the stored program computes what the traced one does,
+    # to the bit (an optimisation level of its own changed the rounding, and a fragile fit
+    # then ended in another minimum).
     plain, exported, loaded = fits[:3]
     for r in (exported, loaded):
         assert r.converged
+        assert r.n_steps == plain.n_steps and r.n_steps_start == plain.n_steps_start
         for k, v in plain.params.items():
-            assert r.params[k] == pytest.approx(v, rel=REL), k
-            assert r.stderr[k] == pytest.approx(plain.stderr[k], rel=REL), k
-        assert r.cost == pytest.approx(plain.cost, rel=REL)
+            assert r.params[k] == v, k
+            assert r.stderr[k] == plain.stderr[k], k
+        assert r.cost == plain.cost
 
 
 def test_stored_program_runs_without_importing_optimistix(fits):
