@@ -6,7 +6,37 @@ collection order, so the files that take longest go first (longest-processing-ti
 scheduling): one of them started last would leave the other workers idle at the end.
 """
 
-import brdffit  # noqa: F401  (x64 on before any test builds an array)
+import os
+import subprocess
+import sys
+
+LOOP_EMITTERS_FLAG = "--xla_cpu_use_fusion_emitters=false"
+
+
+def _loop_emitters_for_eager_ops() -> None:
+    """XLA_FLAGS with brdffit's CPU compiler option (``brdffit._xla``) for this run.
+
+    brdffit's own programs get the option from ``brdffit._xla`` anyway; this gives it to the
+    tests' eager reference computations too (every jnp call compiles on its own), which
+    compile faster with it (test_models + test_fresnel: 48 → 35 s on the EPYC VM).
+    Set once, in the first process (xdist workers and test subprocesses inherit it), and
+    only after a subprocess showed this jaxlib accepts the flag: XLA aborts on unknown ones.
+    ``BRDFFIT_XLA_DEFAULTS=1`` or a user's own setting of the flag leaves XLA_FLAGS alone.
+    """
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_cpu_use_fusion_emitters" in flags or os.environ.get("BRDFFIT_XLA_DEFAULTS",
+                                                                 "0") not in ("", "0"):
+        return
+    trial = dict(os.environ, XLA_FLAGS=f"{flags} {LOOP_EMITTERS_FLAG}".strip())
+    probe = subprocess.run([sys.executable, "-c", "import jax; jax.jit(lambda x: x + 1)(1.0)"],
+                           env=trial, capture_output=True, timeout=300)
+    if probe.returncode == 0:
+        os.environ["XLA_FLAGS"] = trial["XLA_FLAGS"]
+
+
+_loop_emitters_for_eager_ops()
+
+import brdffit  # noqa: E402, F401  (x64 on before any test builds an array)
 
 # The slowest files, slowest first (`pytest --durations=0`, 2-core EPYC VM, 2026-12-17):
 # notebooks 128–188 s, solver 100–116 s, CLI 79–99 s, bench smoke 59–75 s, golden 59–76 s.

@@ -1,0 +1,46 @@
+"""brdffit's XLA compiler options: used on the CPU where this jaxlib accepts them, never forced."""
+
+import jax
+import numpy as np
+import pytest
+
+from brdffit import _xla
+
+
+@pytest.fixture
+def fresh(monkeypatch):
+    """``_xla`` deciding its options again (as a new process would)."""
+    monkeypatch.setattr(_xla, "_CHOSEN", [])
+    return monkeypatch
+
+
+def test_cpu_options_are_used_on_the_cpu(fresh):
+    assert jax.default_backend() == "cpu"
+    assert _xla.compiler_options() == _xla.CPU_OPTIONS
+    assert _xla.compiler_options(xla_backend_optimization_level=2) == {
+        **_xla.CPU_OPTIONS, "xla_backend_optimization_level": 2}
+
+
+def test_defaults_env_turns_them_off(fresh):
+    fresh.setenv(_xla.DEFAULTS_ENV, "1")
+    assert _xla.compiler_options() is None
+
+
+def test_an_option_this_jaxlib_does_not_know_falls_back_to_defaults(fresh):
+    fresh.setattr(_xla, "CPU_OPTIONS", {"xla_cpu_no_such_option_here": False})
+    assert _xla.compiler_options() is None  # not an error: XLA's defaults
+
+
+def test_lazy_jit_compiles_with_the_options_and_keeps_the_function():
+    def cube(x):
+        """x³"""
+        return x * x * x
+
+    f = _xla.jit(cube)
+    assert f.__name__ == "cube" and f.__doc__ == "x³" and f.__wrapped__ is cube
+    x = np.linspace(-2.0, 2.0, 7)
+    np.testing.assert_allclose(np.asarray(f(x)), x**3, rtol=1e-15)
+    text = f.lower(x).compile().as_text()  # the built jax.jit's attributes pass through
+    assert "multiply" in text
+    g = _xla.filter_jit(lambda m, x: m["a"] * x)  # equinox: non-arrays static
+    assert float(g({"a": 3.0}, 2.0)) == 6.0
