@@ -328,9 +328,10 @@ def _run_program(prob: "_Problem") -> dict:
             exp = _load_or_export(os.path.join(folder, key + ".jaxexport"), flat, leaves)
             # The same compiler options as the traced program: the same numbers with and
             # without the cache. (XLA's backend optimisation level 0, which earlier passes
-            # used here for small data, compiled ~0.6–1 s faster but changed the rounding:
-            # a Phong fit of data/synthetic/phong-plastic-in-plane-noisy.csv then ended at
-            # cost 80.5 instead of 24.9.)
+            # used here for small data, compiled ~0.6–1 s faster, but with the CPU loop
+            # emitters it computed something else: the Phong fit of
+            # data/synthetic/phong-plastic-in-plane-noisy.csv, padded as the golden fits
+            # are, ended at cost 80.5, above each of its starts (24.9–37.8), not at 24.86.)
             call = _EXPORTED[key] = jax.jit(exp.call, compiler_options=compiler_options())
         return call(*leaves)
     except Exception:  # noqa: BLE001 — a cache problem must never fail a fit

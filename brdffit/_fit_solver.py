@@ -248,6 +248,47 @@ def _solve(cfg: _Config, base: AbstractBRDF, d: _Data, u0: Array, with_jtj: bool
     return tuple(a[0] for a in _solve_lanes(cfg, base, d, u0[None], with_jtj))
 
 
+def _code(result) -> Array:
+    """An optimistix ``RESULTS`` value as its int32 code (0: successful)."""
+    return jnp.asarray(result._value, dtype=jnp.int32)
+
+
+class _SolverOps(eqx.Module):
+    """One solve's ``init`` / ``step`` / ``terminate``, as optimistix's ``iterative_solve``
+    calls them (a non-finite point ends the solve as ``nonfinite``); the data ``d`` are the
+    solver's ``args``, so that callers can map the calls over starts or over items."""
+
+    cfg: _Config = eqx.field(static=True)
+    base: AbstractBRDF
+    n_res: int = eqx.field(static=True)  # residuals per problem (N·C)
+
+    def _parts(self):
+        def fn(u, d):
+            return _solver_fn(self.cfg, self.base, d)(u, None)
+        return _make_solver(self.cfg), fn, frozenset(), {}
+
+    def init(self, u: Array, d: _Data):
+        solver, fn, tags, options = self._parts()
+        p = u.shape[0]
+        f_struct = jax.ShapeDtypeStruct((self.n_res,), u.dtype)
+        aux_struct = ((jax.ShapeDtypeStruct((p, p), u.dtype), jax.ShapeDtypeStruct((p,), u.dtype))
+                      if self.cfg.solver == "lm" else None)
+        return solver.init(fn, u, d, options, f_struct, aux_struct, tags)
+
+    def terminate(self, u: Array, state, d: _Data):
+        """(stop, result code) after a step from ``u`` that left ``state``."""
+        solver, fn, tags, options = self._parts()
+        term, res = solver.terminate(fn, u, d, options, state, tags)
+        return term, _code(optx.RESULTS.where(jnp.all(jnp.isfinite(u)), res,
+                                             optx.RESULTS.nonfinite))
+
+    def step(self, u: Array, state, d: _Data):
+        """(u', state', stop, result code): one solver step and its termination test."""
+        solver, fn, tags, options = self._parts()
+        u_new, state_new, _ = solver.step(fn, u, d, options, state, tags)
+        return (u_new, state_new, *self.terminate(u, state_new, d))
+
+
 def _solve_lanes(cfg: _Config, base: AbstractBRDF, d: _Data, u0: Array, with_jtj: bool = False):
     """Solves of one problem from S starts ``u0`` (S, P), stepped together: per start what
     :func:`_solve` returns, stacked (u (S, P), result codes (S,), steps (S,), with
@@ -268,28 +309,15 @@ def _solve_lanes(cfg: _Config, base: AbstractBRDF, d: _Data, u0: Array, with_jtj
     if cfg.n_free == 0:
         return u0, jnp.zeros(s, jnp.int32), jnp.zeros(s, jnp.int32)
     assert not with_jtj or cfg.solver == "lm"
-    solver = _make_solver(cfg)
-    fn = _solver_fn(cfg, base, d)
-    tags: frozenset = frozenset()
-    options: dict = {}
-    f_struct = jax.ShapeDtypeStruct((d.y.size,), u0.dtype)
-    aux_struct = ((jax.ShapeDtypeStruct((p, p), u0.dtype), jax.ShapeDtypeStruct((p,), u0.dtype))
-                  if cfg.solver == "lm" else None)
-    code = lambda r: jnp.asarray(r._value, dtype=jnp.int32)  # noqa: E731
-    ok_code = code(optx.RESULTS.successful)
-
-    def terminate(u, state):
-        term, res = solver.terminate(fn, u, None, options, state, tags)
-        return term, code(optx.RESULTS.where(jnp.all(jnp.isfinite(u)), res,
-                                             optx.RESULTS.nonfinite))
+    ops = _SolverOps(cfg, base, d.y.size)
+    ok_code = _code(optx.RESULTS.successful)
 
     def init(u):
-        state = solver.init(fn, u, None, options, f_struct, aux_struct, tags)
-        return (state, *terminate(u, state))
+        state = ops.init(u, d)
+        return (state, *ops.terminate(u, state, d))
 
     def step(u, state):
-        u_new, state_new, _ = solver.step(fn, u, None, options, state, tags)
-        return (u_new, state_new, *terminate(u, state_new))
+        return ops.step(u, state, d)
 
     # filter_vmap: the solver state also holds non-array parts (the linearisation's jaxpr).
     # One start: no vmap (a vmap of size 1 measured 2× slower at MERL size).
@@ -312,7 +340,7 @@ def _solve_lanes(cfg: _Config, base: AbstractBRDF, d: _Data, u0: Array, with_jtj
 
     c0 = (u0, jnp.zeros(s, jnp.int32), dyn0, term0, res0)
     u, steps, dyn, term, res = jax.lax.while_loop(lambda c: jnp.any(running(c)), body, c0)
-    res = jnp.where((res == ok_code) & ~term, code(optx.RESULTS.nonlinear_max_steps_reached),
+    res = jnp.where((res == ok_code) & ~term, _code(optx.RESULTS.nonlinear_max_steps_reached),
                     res)
     if with_jtj:
         return u, res, steps, eqx.combine(dyn, static).descent_state.jtj
@@ -354,8 +382,6 @@ def _solve_pool(cfg: _Config, base: AbstractBRDF, batch: _Data, u0: Array, lanes
     """
     b, p = u0.shape
     k = max(1, min(lanes, b))
-    tags = frozenset()
-    options: dict = {}
 
     def lane_data(idx):
         item = idx // group
@@ -367,23 +393,13 @@ def _solve_pool(cfg: _Config, base: AbstractBRDF, batch: _Data, u0: Array, lanes
         return _Data(batch.g, take(batch.y), take(batch.sigma), batch.cos_i,
                      take(batch.weight), take(batch.mask))
 
-    def fn(u, d):
-        return _solver_fn(cfg, base, d)(u, None)
-
-    n_res = batch.y.shape[1] * batch.y.shape[2]
-    f_struct = jax.ShapeDtypeStruct((n_res,), u0.dtype)
-    aux_struct = ((jax.ShapeDtypeStruct((p, p), u0.dtype), jax.ShapeDtypeStruct((p,), u0.dtype))
-                  if cfg.solver == "lm" else None)
+    ops = _SolverOps(cfg, base, batch.y.shape[1] * batch.y.shape[2])
 
     def init_lane(d, u):
-        return _make_solver(cfg).init(fn, u, d, options, f_struct, aux_struct, tags)
+        return ops.init(u, d)
 
     def step_lane(d, u, state):
-        solver = _make_solver(cfg)
-        u_new, state_new, _ = solver.step(fn, u, d, options, state, tags)
-        term, res = solver.terminate(fn, u, d, options, state_new, tags)
-        res = optx.RESULTS.where(jnp.all(jnp.isfinite(u)), res, optx.RESULTS.nonfinite)
-        return u_new, state_new, term, res
+        return ops.step(u, state, d)
 
     def jtj_of(state):
         if cfg.solver == "lm":
@@ -398,7 +414,6 @@ def _solve_pool(cfg: _Config, base: AbstractBRDF, batch: _Data, u0: Array, lanes
     idx0 = jnp.arange(k)
     state0 = init_lanes(lane_data(idx0), u0[:k])
     dyn0, static = eqx.partition(state0, eqx.is_array)
-    code = lambda r: jnp.asarray(r._value, dtype=jnp.int32)  # noqa: E731
     carry0 = (idx0, u0[:k], dyn0, jnp.zeros(k, jnp.int32), jnp.array(k),
               jnp.zeros_like(u0), jnp.zeros(b, jnp.int32), jnp.zeros(b, jnp.int32),
               jnp.zeros((b, p, p), u0.dtype))
@@ -410,9 +425,9 @@ def _solve_pool(cfg: _Config, base: AbstractBRDF, batch: _Data, u0: Array, lanes
         u_new, state_new, term, res = step_lanes(d, u, state)
         steps = steps + 1
         active = idx < b
-        ok = code(res) == code(optx.RESULTS.successful)
+        ok = res == _code(optx.RESULTS.successful)
         done = active & (term | ~ok | (steps >= cfg.max_steps))
-        res = jnp.where(ok & ~term, code(optx.RESULTS.nonlinear_max_steps_reached), code(res))
+        res = jnp.where(ok & ~term, _code(optx.RESULTS.nonlinear_max_steps_reached), res)
         to = jnp.where(done, idx, b)  # finished lanes write their item; others write nothing
         out_u = out_u.at[to].set(u_new, mode="drop")
         out_res = out_res.at[to].set(res, mode="drop")
