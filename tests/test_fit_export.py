@@ -55,8 +55,8 @@ def test_program_is_stored_once(fits):
 
 def test_serialised_program_matches_traced(fits):
     # Compiled with the same options, the stored program computes what the traced one does,
-    # to the bit (an optimisation level of its own changed the rounding, and a fragile fit
-    # then ended in another minimum).
+    # to the bit (compiled at an optimisation level of its own, it once ended a Phong fit at
+    # a higher cost than any of its starts).
     plain, exported, loaded = fits[:3]
     for r in (exported, loaded):
         assert r.converged
