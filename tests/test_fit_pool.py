@@ -94,9 +94,15 @@ def test_pool_split_over_worker_threads(monkeypatch):
 
     calls = []  # (items, thread) of every batch program call
     program = F._program_many
+    # Both parts wait for each other before running: they must be in flight at once, on two
+    # threads (without it a fast first part could let its thread take the second part too
+    # before the second thread starts; one thread doing both would time out here).
+    together = threading.Barrier(2, timeout=120)
 
     def spy(cfg, base, shared, batched, *rest):
         calls.append((batched["y"].shape[0], threading.get_ident()))
+        if batched["y"].shape[0] == 4:
+            together.wait()
         return program(cfg, base, shared, batched, *rest)
 
     monkeypatch.setattr(F, "_program_many", spy)
