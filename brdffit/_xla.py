@@ -27,6 +27,7 @@ tiny probe compile per process): a jaxlib that drops the option compiles with it
 """
 
 import os
+import threading
 from typing import Any
 
 import jax
@@ -34,6 +35,7 @@ import jax
 CPU_OPTIONS: dict[str, Any] = {"xla_cpu_use_fusion_emitters": False}
 DEFAULTS_ENV = "BRDFFIT_XLA_DEFAULTS"  # set to 1: compile with XLA's default options
 _CHOSEN: list[dict[str, Any]] = []  # the options this process uses, decided once
+_CHOOSING = threading.Lock()
 
 
 def compiler_options(**extra: Any) -> dict[str, Any] | None:
@@ -41,7 +43,9 @@ def compiler_options(**extra: Any) -> dict[str, Any] | None:
     backend, accepted by this jaxlib, not turned off by ``BRDFFIT_XLA_DEFAULTS``), plus
     ``extra``; ``None`` when there are none."""
     if not _CHOSEN:
-        _CHOSEN.append(_probe())
+        with _CHOOSING:
+            if not _CHOSEN:
+                _CHOSEN.append(_probe())
     opts = {**_CHOSEN[0], **extra}
     return opts or None
 
@@ -63,18 +67,22 @@ def _probe() -> dict[str, Any]:
 class _LazyJit:
     """``jit(fun, compiler_options=compiler_options(), **kw)``, built at the first call (the
     backend, and so the options, are known only then); other attributes (``lower``, …) are
-    those of the built function."""
+    those of the built function. Built once under a lock: threads making the first calls
+    at once (``fit_many``'s workers) share one jitted function, so one compile."""
 
     def __init__(self, make, fun, kw):
         self._make, self._fun, self._kw, self._jitted = make, fun, kw, None
+        self._lock = threading.Lock()
         self.__wrapped__ = fun
         self.__doc__ = getattr(fun, "__doc__", None)
         self.__name__ = getattr(fun, "__name__", "jitted")
 
     def _get(self):
         if self._jitted is None:
-            self._jitted = self._make(self._fun, compiler_options=compiler_options(),
-                                      **self._kw)
+            with self._lock:
+                if self._jitted is None:
+                    self._jitted = self._make(self._fun, compiler_options=compiler_options(),
+                                              **self._kw)
         return self._jitted
 
     def __call__(self, *args, **kwargs):

@@ -1,5 +1,8 @@
 """brdffit's XLA compiler options: used on the CPU where this jaxlib accepts them, never forced."""
 
+import threading
+import time
+
 import jax
 import numpy as np
 import pytest
@@ -44,3 +47,29 @@ def test_lazy_jit_compiles_with_the_options_and_keeps_the_function():
     assert "multiply" in text
     g = _xla.filter_jit(lambda m, x: m["a"] * x)  # equinox: non-arrays static
     assert float(g({"a": 3.0}, 2.0)) == 6.0
+
+
+def test_concurrent_first_calls_build_one_jitted_function():
+    # fit_many's worker threads make their first calls at once: one jitted function (one
+    # compile) for all of them, not one each.
+    made = []
+
+    def slow_make(fun, **kw):
+        time.sleep(0.2)  # wide open for a race without the lock
+        made.append(object())
+        return made[-1]
+
+    lazy = _xla._LazyJit(slow_make, lambda x: x, {})
+    start = threading.Barrier(4)
+    got = []
+
+    def first_call():
+        start.wait()
+        got.append(lazy._get())
+
+    threads = [threading.Thread(target=first_call) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(made) == 1 and all(g is made[0] for g in got) and len(got) == 4
