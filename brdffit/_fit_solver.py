@@ -302,7 +302,8 @@ def _solve_lanes(cfg: _Config, base: AbstractBRDF, d: _Data, u0: Array, with_jtj
     batching until the batched carry settles, and ``optx.least_squares``'s differentiable
     wrapper (implicit adjoint, closure conversion) is of no use to a fit nothing
     differentiates through. Measured on the CLI's program (N = 10⁴, one stage, 4 starts):
-    tracing 0.93–1.10 → 0.55 s, a cold ``brdffit fit`` 6.4–7.1 → 5.0–6.1 s; the results
+    tracing 0.93–1.10 → 0.55 s, a cold ``brdffit fit`` 6.4–7.1 → 5.0–6.1 s (then still
+    compiled at optimisation level 0, since removed); the results
     are bit-identical to ``vmap`` of ``least_squares`` (tests/test_fit_solver.py).
     """
     s, p = u0.shape

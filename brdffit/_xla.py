@@ -38,16 +38,16 @@ _CHOSEN: list[dict[str, Any]] = []  # the options this process uses, decided onc
 _CHOOSING = threading.Lock()
 
 
-def compiler_options(**extra: Any) -> dict[str, Any] | None:
-    """The options for one of brdffit's programs: :data:`CPU_OPTIONS` where they apply (CPU
-    backend, accepted by this jaxlib, not turned off by ``BRDFFIT_XLA_DEFAULTS``), plus
-    ``extra``; ``None`` when there are none."""
+def compiler_options() -> dict[str, Any] | None:
+    """The options for brdffit's programs: :data:`CPU_OPTIONS` where they apply (CPU
+    backend, accepted by this jaxlib, not turned off by ``BRDFFIT_XLA_DEFAULTS``), else
+    ``None``. Every program gets the same ones, so a stored (exported) program computes
+    what the traced one does."""
     if not _CHOSEN:
         with _CHOOSING:
             if not _CHOSEN:
                 _CHOSEN.append(_probe())
-    opts = {**_CHOSEN[0], **extra}
-    return opts or None
+    return dict(_CHOSEN[0]) or None
 
 
 def _probe() -> dict[str, Any]:

@@ -20,8 +20,6 @@ def fresh(monkeypatch):
 def test_cpu_options_are_used_on_the_cpu(fresh):
     assert jax.default_backend() == "cpu"
     assert _xla.compiler_options() == _xla.CPU_OPTIONS
-    assert _xla.compiler_options(xla_backend_optimization_level=2) == {
-        **_xla.CPU_OPTIONS, "xla_backend_optimization_level": 2}
 
 
 def test_defaults_env_turns_them_off(fresh):
@@ -34,7 +32,7 @@ def test_an_option_this_jaxlib_does_not_know_falls_back_to_defaults(fresh):
     assert _xla.compiler_options() is None  # not an error: XLA's defaults
 
 
-def test_lazy_jit_compiles_with_the_options_and_keeps_the_function():
+def test_lazy_jit_compiles_with_the_options_and_keeps_the_function(fresh):
     def cube(x):
         """x³"""
         return x * x * x
@@ -47,6 +45,10 @@ def test_lazy_jit_compiles_with_the_options_and_keeps_the_function():
     assert "multiply" in text
     g = _xla.filter_jit(lambda m, x: m["a"] * x)  # equinox: non-arrays static
     assert float(g({"a": 3.0}, 2.0)) == 6.0
+    # the options really reach XLA: one it does not know fails the compile
+    fresh.setattr(_xla, "_CHOSEN", [{"xla_cpu_no_such_option_here": False}])
+    with pytest.raises(Exception, match="xla_cpu_no_such_option_here"):
+        _xla.jit(cube)(x)
 
 
 def test_concurrent_first_calls_build_one_jitted_function():
