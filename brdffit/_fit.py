@@ -33,8 +33,9 @@ model f_r(ωi → ωo; p) minimising ½ Σ r(f_model, f_meas)² for a residual r
    of samples, so the N×P Jacobian is never stored and the loop state holds no model
    intermediates. Gauss–Newton and Dogleg (stock optimistix) are selectable. The solver's
    ``init``/``step``/``terminate`` run in one ``lax.while_loop`` of brdffit's
-   (``_fit_solver._solve_lanes``, all starts of a fit stepped together), as optimistix's
-   ``iterative_solve`` runs them; it traces in half the time of ``vmap(least_squares)``.
+   (``_fit_solver._solve_lanes``), as optimistix's ``iterative_solve`` runs them, without
+   ``least_squares``'s differentiable wrapper; a fit's starts are solved one after another
+   (``lax.map`` of that one solve: traced and compiled once).
 5. **One compile** per (model, data shape, options): starts, batch of solves, refinement and
    the final Jacobian are one ``eqx.filter_jit`` program. :func:`fit_many` compiles one
    program for a whole batch, not a Python loop of compiles nor a ``vmap`` of whole
@@ -165,7 +166,7 @@ def _program_body(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u, extra_u, c
     ``sub_rows``: the start-finding subsample's rows (:func:`_subsample_rows`), required
     when ``cfg.n_sub < cfg.n_total``.
     """
-    from ._fit_solver import _solve, _solve_lanes  # optimistix: where a program is traced
+    from ._fit_solver import _solve  # optimistix: imported where a program is traced
 
     one_stage = cfg.n_sub >= cfg.n_total
     if one_stage:
@@ -173,16 +174,20 @@ def _program_body(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u, extra_u, c
     else:  # rows chosen on the host (_subsample_rows)
         sub = jax.tree_util.tree_map(lambda a: a[sub_rows], d)
     u0 = _start_points(cfg, base, sub, grid_u, extra_u, columns)
-    # The starts run vectorised (one while-loop whose steps serve every start, _solve_lanes;
-    # each runs until the slowest stops, their per-step overhead is shared). Measured
-    # (as a vmap of whole solves) against lax.map (one start after another): N = 10³ 7.5 →
-    # 6.8 ms, 10⁴ 15.4 → 13.8, 10⁵ 45 → 39.
+    # The starts are solved one after another (one solve, traced and compiled once, run for
+    # each start by lax.map; each stops at its own step count). Measured against solving
+    # them side by side (_solve_lanes: one while-loop whose vectorised steps serve every
+    # start until the slowest stops), one process, the two programs interleaved, medians of
+    # 21: N = 10³ 1.72 → 1.47 ms, 4 000: 5.19 → 4.71, 10⁴ (starts on all): 10.6 → 10.6,
+    # 16 384 (all): 15.7 → 15.1, 10⁵: 15.5 → 16.0, 1.458·10⁶: 182 → 181 ms; the first fit
+    # (trace + compile) 2.24 → 1.99 s at 16 384 and 3.56 → 2.92 s at 1.458·10⁶.
     # Starts on a subsample only need their basin: its optimum differs from the full data's
     # by sampling noise far above RTOL, so they stop at the looser START_RTOL.
     keep_jtj = cfg.solver == "lm" and cfg.n_free > 0  # the LM descent holds JᵀJ (reused below)
     cfg_s = cfg if one_stage else dataclasses.replace(
         cfg, rtol=max(cfg.rtol, START_RTOL), atol=max(cfg.atol, START_ATOL))
-    out_s = _solve_lanes(cfg_s, base, sub, u0, with_jtj=one_stage and keep_jtj)
+    out_s = jax.lax.map(lambda u: _solve(cfg_s, base, sub, u, with_jtj=one_stage and keep_jtj),
+                        u0)
     u_s, res_s, steps_s = out_s[:3]
     u_b, best, ok_b = _best_start(cfg, base, sub, u0, u_s)
     if not one_stage:
