@@ -63,14 +63,14 @@ FULL = {
     "scipy_repeats": {1_000: 7, 10_000: 5, 100_000: 3, MERL_N: 1},
     "rgb_n": MERL_N, "rgb_repeats": 2, "rgb_scipy_repeats": 1,
     "batch": (1024, 1_000), "batch_scipy": 64, "batch_repeats": 3, "batch_hard": 20,
-    "cli_n": 10_000, "cli_warm_runs": 3, "rss_n": MERL_N, "rss_channels": (1, 3),
+    "cli_n": 10_000, "cli_cold_runs": 3, "cli_warm_runs": 3, "rss_n": MERL_N, "rss_channels": (1, 3),
 }
 SMOKE = {
     "sizes": [500],
     "repeats": {500: 1}, "scipy_repeats": {500: 1},
     "rgb_n": 500, "rgb_repeats": 1, "rgb_scipy_repeats": 1,
     "batch": (4, 500), "batch_scipy": 2, "batch_repeats": 1, "batch_hard": 1,
-    "cli_n": 500, "cli_warm_runs": 1, "rss_n": 500, "rss_channels": (1,),
+    "cli_n": 500, "cli_cold_runs": 1, "cli_warm_runs": 1, "rss_n": 500, "rss_channels": (1,),
 }
 
 
@@ -347,8 +347,9 @@ def measure_rss(n: int, channels: int) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def cli_runs(n: int, warm_runs: int) -> dict:
-    """Wall time of `brdffit fit` as fresh processes: cold cache once, then warm."""
+def cli_runs(n: int, warm_runs: int, cold_runs: int = 1) -> dict:
+    """Wall time of `brdffit fit` as fresh processes: ``cold_runs`` times with an empty
+    cache dir (each a new one), then ``warm_runs`` times with the last one warm."""
     import brdffit
 
     _, wi, wo, y = make_data(n, 1, seed=2)
@@ -356,11 +357,12 @@ def cli_runs(n: int, warm_runs: int) -> dict:
         tmp = pathlib.Path(tmp)
         data = tmp / "sample.csv"
         brdffit.write_measurement(data, measurement(wi, wo, y))
-        env = dict(os.environ, BRDFFIT_CACHE_DIR=str(tmp / "cache"))
+        env = dict(os.environ)
         cmd = [sys.executable, "-m", "brdffit", "fit", str(data), "--model", "cook-torrance",
                "-o", str(tmp / "fit.json"), "--force"]
 
-        def once() -> float:
+        def once(cache: str) -> float:
+            env["BRDFFIT_CACHE_DIR"] = str(tmp / cache)
             t0 = time.perf_counter()
             p = subprocess.run(cmd, env=env, cwd=tmp, capture_output=True, text=True)
             wall = time.perf_counter() - t0
@@ -372,10 +374,11 @@ def cli_runs(n: int, warm_runs: int) -> dict:
         subprocess.run([sys.executable, "-c", "import brdffit._fit"], env=env, cwd=tmp,
                        check=True)
         t_import = time.perf_counter() - t_import0
-        cold = once()
-        warm = [once() for _ in range(warm_runs)]
+        cold = [once(f"cache{i}") for i in range(cold_runs)]
+        warm = [once(f"cache{cold_runs - 1}") for _ in range(warm_runs)]
         result = json.loads((tmp / "fit.json").read_text())
-    return {"cold": cold, "warm": statistics.median(warm), "warm_all": warm,
+    return {"cold": statistics.median(cold), "cold_all": cold,
+            "warm": statistics.median(warm), "warm_all": warm,
             "import": t_import, "converged": result.get("converged")}
 
 
@@ -549,7 +552,7 @@ def main(argv=None) -> int:
 
     # Peak memory and the CLI in fresh processes.
     rss = {c: measure_rss(cfg["rss_n"], c) for c in cfg["rss_channels"]}
-    cli = None if args.skip_cli else cli_runs(cfg["cli_n"], cfg["cli_warm_runs"])
+    cli = None if args.skip_cli else cli_runs(cfg["cli_n"], cfg["cli_warm_runs"], cfg["cli_cold_runs"])
 
     # Targets.
     big = [n for n in cfg["sizes"] if n >= 100_000]
@@ -612,9 +615,11 @@ def main(argv=None) -> int:
         out += [
             f"| `python -c 'import brdffit._fit'` | {fmt_time(cli['import'])} |",
             f"| `brdffit fit` N = {nfmt(cfg['cli_n'])}, empty cache (import + compile + fit + "
-            f"write) | {fmt_time(cli['cold'])} |",
+            f"write; median of {len(cli['cold_all'])}, each a new cache dir) | "
+            f"{fmt_time(cli['cold'])} ({', '.join(fmt_time(c) for c in cli['cold_all'])}) |",
             f"| `brdffit fit` N = {nfmt(cfg['cli_n'])}, warm cache (median of "
-            f"{len(cli['warm_all'])}) | {fmt_time(cli['warm'])} |",
+            f"{len(cli['warm_all'])}) | {fmt_time(cli['warm'])} "
+            f"({', '.join(fmt_time(w) for w in cli['warm_all'])}) |",
         ]
     out += ["", "### Targets", "", "| target | measured | status |", "|---|---|---|", *targets]
     text = "\n".join(out) + "\n"
