@@ -36,8 +36,10 @@ model f_r(ωi → ωo; p) minimising ½ Σ r(f_model, f_meas)² for a residual r
    (``_fit_solver._solve_lanes``), as optimistix's ``iterative_solve`` runs them, without
    ``least_squares``'s differentiable wrapper; a fit's starts are solved one after another
    (``lax.map`` of that one solve: traced and compiled once).
-5. **One compile** per (model, data shape, options): starts, batch of solves, refinement and
-   the final Jacobian are one ``eqx.filter_jit`` program. :func:`fit_many` compiles one
+5. **Compiled once** per (model, data shape, options): a single fit is two
+   ``eqx.filter_jit`` programs, its starts and then its solves, refinement and final
+   Jacobian (two smaller programs, which a CLI run compiles side by side in two threads,
+   ``_run_program``). :func:`fit_many` compiles one
    program for a whole batch, not a Python loop of compiles nor a ``vmap`` of whole
    while-loops (which would run every fit as long as the slowest): small items (starts on
    all samples) are solved in a *pool* of vectorised lanes, each lane taking the next
@@ -48,7 +50,7 @@ model f_r(ωi → ωo; p) minimising ½ Σ r(f_model, f_meas)² for a residual r
 The parts live in small modules: ``_fit_problem`` (the static description and the flat
 parameter vector), ``_fit_start`` (item 3), ``_fit_normal`` (JᵀJ and Jᵀr of item 4),
 ``_fit_solver`` (the optimistix solver of item 4, imported only where a program is traced),
-``_fit_cache`` (the serialised program of item 5) and ``_xla`` (the compiler options every
+``_fit_cache`` (the serialised programs of item 5) and ``_xla`` (the compiler options every
 program is compiled with); this module assembles the program, prepares problems from
 measurements, turns outputs into results and holds the public API.
 
@@ -159,21 +161,39 @@ FAILURE_HINTS = (
 # --- the compiled program ------------------------------------------------------------------
 def _program_body(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u, extra_u, columns=None,
                   sub_rows=None):
-    """Starts → batch of solves on the subsample → refinement on all data → final Jacobian.
+    """Starts → batch of solves on the subsample → refinement on all data → final Jacobian
+    (:func:`_starts_body`, then :func:`_solves_body`).
 
     ``columns``: the start grid's model columns (:func:`_grid_columns`), when a batch
     sharing one geometry has computed them once for all items (no subsampling then).
     ``sub_rows``: the start-finding subsample's rows (:func:`_subsample_rows`), required
     when ``cfg.n_sub < cfg.n_total``.
     """
+    u0 = _starts_body(cfg, base, d, grid_u, extra_u, sub_rows, columns)
+    return _solves_body(cfg, base, d, u0, sub_rows)
+
+
+def _start_data(cfg: _Config, d: _Data, sub_rows) -> _Data:
+    """The data the starts are found on: all of ``d``, or its subsample rows (chosen on the
+    host, :func:`_subsample_rows`)."""
+    if cfg.n_sub >= cfg.n_total:
+        return d
+    return jax.tree_util.tree_map(lambda a: a[sub_rows], d)
+
+
+def _starts_body(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u, extra_u, sub_rows=None,
+                 columns=None) -> Array:
+    """The program's first part: the solver's starts (S, P) (:func:`_start_points`)."""
+    return _start_points(cfg, base, _start_data(cfg, d, sub_rows), grid_u, extra_u, columns)
+
+
+def _solves_body(cfg: _Config, base: AbstractBRDF, d: _Data, u0, sub_rows=None) -> dict:
+    """The program's second part: the solves from the starts ``u0`` (on the subsample),
+    the best one refined on all data, the outputs (:func:`_finish`)."""
     from ._fit_solver import _solve  # optimistix: imported where a program is traced
 
     one_stage = cfg.n_sub >= cfg.n_total
-    if one_stage:
-        sub = d
-    else:  # rows chosen on the host (_subsample_rows)
-        sub = jax.tree_util.tree_map(lambda a: a[sub_rows], d)
-    u0 = _start_points(cfg, base, sub, grid_u, extra_u, columns)
+    sub = _start_data(cfg, d, sub_rows)
     # The starts are solved one after another (one solve, traced and compiled once, run for
     # each start by lax.map; each stops at its own step count). Measured against solving
     # them side by side (_solve_lanes: one while-loop whose vectorised steps serve every
@@ -281,66 +301,124 @@ def _finish(cfg: _Config, base: AbstractBRDF, d: _Data, u_f, ok_f, H_u, res_f, s
     }
 
 
-_program = filter_jit(_program_body)
+def _with_geometry(d: _Data, wi, wo) -> _Data:
+    """``d`` with its geometry, computed here from the directions when deferred (``d.g``
+    None: inside the program, where XLA computes only the fields the model reads)."""
+    return d if d.g is not None else d._replace(g=geometry(wi, wo))
 
-# --- the single-fit program, serialised (jax.export) next to the compilation cache ---------
+
+def _single_starts(cfg: _Config, base, d: _Data, grid_u, extra_u, wi, wo, sub_rows):
+    """A single fit's first program: its starts (:func:`_starts_body`)."""
+    return _starts_body(cfg, base, _with_geometry(d, wi, wo), grid_u, extra_u, sub_rows)
+
+
+def _single_solves(cfg: _Config, base, d: _Data, u0, wi, wo, sub_rows):
+    """A single fit's second program: its solves and outputs (:func:`_solves_body`)."""
+    return _solves_body(cfg, base, _with_geometry(d, wi, wo), u0, sub_rows)
+
+
+# A single fit runs as two compiled programs, the starts and the solves (fit_many's batch
+# program is one): two smaller programs, which the CLI's first run compiles side by side
+# (_run_program). Measured, N = 10⁴ (the CLI's program, one stage), export + compile + run
+# in a fresh process, five each: one program 2.45–2.83 s (median 2.57), two compiled side
+# by side 2.21–2.51 s (2.33).
+_program_starts = filter_jit(_single_starts)
+_program_solves = filter_jit(_single_solves)
+
+# --- the single-fit programs, serialised (jax.export) next to the compilation cache --------
 # A one-off fit (the CLI, one file) of at most this many samples finds its starts on all
 # samples: one solver stage to trace and compile instead of two. Measured, N = 10⁴, empty
 # cache: export 1.07 → 0.85 s, compile 1.92 → 1.41 s; the fit itself ~15 ms slower.
 ONE_OFF_SINGLE_STAGE_N = 16384
-# Up to this many samples the geometry is computed inside the fit program (one compiled
+# Up to this many samples the geometry is computed inside the fit programs (one compiled
 # program less: what matters for small one-off fits); above it by its own jitted call, which
 # measured faster in steady state (N = 10⁵: 26 + 2 ms instead of 34–38 ms; equal at MERL size).
 DEFER_GEOMETRY_N = 32768
 def _run_program(prob: "_Problem") -> dict:
-    """:func:`_program`, or its serialised copy from the cache dir (skips tracing it).
+    """:func:`_program_starts` then :func:`_program_solves`, or their serialised copies from
+    the cache dir (skips tracing them).
 
-    A process that fits one file (the CLI) spends much of its time tracing the program;
-    with jax's persistent compilation cache on, ``jax.export`` stores the traced program
-    (StableHLO, geometry included) once under the cache dir, keyed by :func:`_export_key`,
-    and a later process deserialises it (its compiled code then comes from jax's cache).
+    A process that fits one file (the CLI) spends much of its time tracing and compiling the
+    programs; with jax's persistent compilation cache on, ``jax.export`` stores each traced
+    program (StableHLO, geometry included) once under the cache dir, keyed by
+    :func:`_export_key`, and a later process deserialises it (its compiled code then comes
+    from jax's cache). The two are compiled (or read from jax's cache) side by side, the
+    starts' program in a worker thread: XLA compiles without holding the GIL.
     Without a cache dir, for models defined outside brdffit (their sources are not in the
-    key), or on any failure, the program is traced as usual.
+    key), or on any failure, the programs are traced as usual.
     """
-    import os
-
     cfg, base, data, grid_u, extra_u = (prob.cfg, prob.base, prob.data, prob.grid_u,
                                         prob.extra_u)
+    wi, wo, rows = prob.wi, prob.wo, prob.sub_rows
 
     def traced() -> dict:
-        if data.g is None:
-            return _program_geometry(cfg, base, data, grid_u, extra_u, prob.wi, prob.wo,
-                                     prob.sub_rows)
-        return _program(cfg, base, data, grid_u, extra_u, sub_rows=prob.sub_rows)
+        u0 = _program_starts(cfg, base, data, grid_u, extra_u, wi, wo, rows)
+        return _program_solves(cfg, base, data, u0, wi, wo, rows)
 
     folder = _export_dir()
     if folder is None or not cfg.cls.__module__.startswith("brdffit."):
         return traced()
     try:
-        dyn, static = eqx.partition((base, data, grid_u, extra_u, prob.wi, prob.wo, prob.sub_rows),
-                                    eqx.is_array)
+        dyn, static = eqx.partition((base, data, grid_u, extra_u, wi, wo, rows), eqx.is_array)
         leaves, treedef = jax.tree_util.tree_flatten(dyn)
         key = _export_key(cfg, static, treedef, leaves)
-        call = _EXPORTED.get(key)
-        if call is None:
-            def flat(*xs):
-                b, d, gu, eu, wi, wo, rows = eqx.combine(jax.tree_util.tree_unflatten(treedef, xs),
-                                                   static)
-                if d.g is None:
-                    d = d._replace(g=geometry(wi, wo))
-                return _program_body(cfg, b, d, gu, eu, sub_rows=rows)
-
-            exp = _load_or_export(os.path.join(folder, key + ".jaxexport"), flat, leaves)
-            # The same compiler options as the traced program: the same numbers with and
-            # without the cache. (XLA's backend optimisation level 0, which earlier passes
-            # used here for small data, compiled ~0.6–1 s faster, but with the CPU loop
-            # emitters it computed something else: the Phong fit of
-            # data/synthetic/phong-plastic-in-plane-noisy.csv, padded as the golden fits
-            # are, ended at cost 80.5, above each of its starts (24.9–37.8), not at 24.86.)
-            call = _EXPORTED[key] = jax.jit(exp.call, compiler_options=compiler_options())
-        return call(*leaves)
+        calls = _EXPORTED.get(key)
+        if calls is None:
+            calls = _EXPORTED[key] = _exported_calls(
+                cfg, static, treedef, leaves, folder, key,
+                None if extra_u is None else extra_u.shape[0],
+                np.result_type(*[a for a in (grid_u, extra_u) if a is not None]))
+        starts, solves = calls
+        return solves(*leaves, starts(*leaves))
     except Exception:  # noqa: BLE001 — a cache problem must never fail a fit
         return traced()
+
+
+def _exported_calls(cfg: _Config, static, treedef, leaves, folder: str, key: str,
+                    extra_u_rows: int | None, dtype):
+    """The compiled calls of the two single-fit programs, deserialised from ``folder`` (or
+    traced and stored there, :func:`_load_or_export`); compiled side by side."""
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+
+    def args(xs):
+        b, d, gu, eu, wi, wo, rows = eqx.combine(jax.tree_util.tree_unflatten(treedef, xs),
+                                                 static)
+        return b, d, gu, eu, wi, wo, rows
+
+    def flat_starts(*xs):
+        return _single_starts(cfg, *args(xs))
+
+    def flat_solves(*xs):
+        b, d, gu, eu, wi, wo, rows = args(xs[:-1])
+        return _single_solves(cfg, b, d, xs[-1], wi, wo, rows)
+
+    # The same compiler options as the traced programs: the same numbers with and without
+    # the cache. (XLA's backend optimisation level 0, which earlier passes used here for
+    # small data, compiled ~0.6–1 s faster, but with the CPU loop emitters it computed
+    # something else: the Phong fit of data/synthetic/phong-plastic-in-plane-noisy.csv,
+    # padded as the golden fits are, ended at cost 80.5, above each of its starts
+    # (24.9–37.8), not at 24.86.)
+    def lowered(exp, xs):
+        return jax.jit(exp.call, compiler_options=compiler_options()).lower(*xs)
+
+    # The solves' program first (the larger, ~2/3 of the time): it compiles in a worker
+    # thread while this one traces and compiles the starts' program. The lowering stays
+    # here: it is Python (and the first one initialises jax's LAPACK, importing scipy).
+    n_starts = (0 if extra_u_rows is None else extra_u_rows) + cfg.n_grid_starts
+    u0 = jax.ShapeDtypeStruct((n_starts, cfg.n_free), dtype)
+    exp_solves = _load_or_export(os.path.join(folder, key + "-solves.jaxexport"), flat_solves,
+                                 [*leaves, u0])
+    low_solves = lowered(exp_solves, [*leaves, u0])
+    with ThreadPoolExecutor(1) as pool:
+        solves = pool.submit(low_solves.compile)
+        exp_starts = _load_or_export(os.path.join(folder, key + "-starts.jaxexport"),
+                                     flat_starts, leaves)
+        out = exp_starts.out_avals[0]
+        if (out.shape, out.dtype) != (u0.shape, u0.dtype):
+            raise ValueError(f"starts {out} do not match the solves' program's {u0}")
+        starts = lowered(exp_starts, leaves).compile()
+        return starts, solves.result()
 
 
 # once per measurement, compiled (eager ops are slow), only the fields the model reads
@@ -379,14 +457,6 @@ def _geometry_fields(model: AbstractBRDF) -> tuple[str, ...]:
     _GEOMETRY_FIELDS[key] = fields
     return fields
 
-
-
-@filter_jit
-def _program_geometry(cfg: _Config, base, d: _Data, grid_u, extra_u, wi, wo, sub_rows=None):
-    """:func:`_program_body` with the geometry computed inside the program (``d.g`` None):
-    one compiled program less, and XLA computes only the fields the model uses."""
-    return _program_body(cfg, base, d._replace(g=geometry(wi, wo)), grid_u, extra_u,
-                         sub_rows=sub_rows)
 
 
 def _pooled(cfg: _Config, lanes: int) -> bool:

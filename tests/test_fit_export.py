@@ -47,9 +47,12 @@ def fits(tmp_path_factory):
     return plain, exported, loaded, files, n_loaded, cache
 
 
-def test_program_is_stored_once(fits):
+def test_programs_are_stored_once(fits):
+    # The fit's two programs (starts, solves), one file each; loaded as one entry.
     files, n_loaded = fits[3:5]
-    assert len(files) == 1 and files[0].stat().st_size > 0
+    assert [f.name.rsplit("-", 1)[1] for f in files] == ["solves.jaxexport",
+                                                         "starts.jaxexport"]
+    assert all(f.stat().st_size > 0 for f in files)
     assert n_loaded == 1
 
 
