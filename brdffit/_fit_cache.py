@@ -1,10 +1,10 @@
-"""The single-fit program, serialised (``jax.export``) next to jax's compilation cache.
+"""The single-fit programs (starts, solves), serialised (``jax.export``) next to jax's
+compilation cache.
 
-A process that fits one file (the CLI) spends much of its time tracing the fit program; with
-jax's persistent compilation cache on, the traced program is stored once under
-``<cache dir>/brdffit-programs/`` and later processes deserialise it. ``_fit._run_program``
-uses these helpers.
-"""
+A process that fits one file (the CLI) spends much of its time tracing the fit programs;
+with jax's persistent compilation cache on, each traced program is stored once under
+``<cache dir>/brdffit-programs/`` (``<key>-starts.jaxexport``, ``<key>-solves.jaxexport``)
+and later processes deserialise them. ``_fit._run_program`` uses these helpers."""
 
 import contextlib
 from typing import Any
