@@ -787,9 +787,38 @@ def demo_cmd(
 
 
 def main() -> None:
-    """Entry point of the ``brdffit`` console script."""
+    """Entry point of the ``brdffit`` console script and of ``python -m brdffit``.
+
+    When the command is done, the process ends at once: the exit handlers run, the standard
+    streams are flushed, then ``os._exit``. The interpreter's own teardown (freeing every
+    module, jax's and XLA's runtime) does nothing a finished command needs, and measured
+    0.29–0.30 s of each ``brdffit fit`` (EPYC VM, warm cache: 1.55 s to the end of the exit
+    handlers, 1.90 s to the end of the process).
+    """
     try:
         app()
+        code: Any = 0
+    except SystemExit as e:
+        code = e.code
     except KeyboardInterrupt:
         err_console.print("interrupted")
-        sys.exit(130)
+        code = 130
+    _exit_now(code)
+
+
+def _exit_now(code: Any) -> None:
+    """``sys.exit(code)`` without the interpreter's teardown (see :func:`main`)."""
+    import atexit
+
+    if code is None:
+        code = 0
+    elif not isinstance(code, int):  # sys.exit("message"): printed, status 1
+        print(code, file=sys.stderr)
+        code = 1
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe (`brdffit … | head`) or stream
+            pass
+    os._exit(code)
