@@ -62,6 +62,27 @@ def test_python_m_brdffit():
     assert res.returncode == 0 and "simulate" in res.stdout
 
 
+def test_python_m_brdffit_exit_codes_and_output(tmp_path):
+    # main() ends the process with os._exit after the exit handlers: what a command printed
+    # and wrote must all be there, and its exit status kept (0; bad input and usage 2).
+    data = REPO / "data" / "synthetic" / "phong-plastic-in-plane-noisy.csv"
+    out = tmp_path / "fit.json"
+    env = dict(os.environ, BRDFFIT_CACHE_DIR=str(tmp_path / "cache"))
+
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "brdffit", *map(str, args)], cwd=REPO,
+                              env=env, capture_output=True, text=True, timeout=300)
+
+    res = cli("fit", data, "--model", "lambert", "-o", out, "--json")
+    assert res.returncode == 0, res.stderr
+    printed = json.loads(res.stdout)
+    assert json.loads(out.read_text()) == printed and printed["converged"]
+    again = cli("fit", data, "--model", "lambert", "-o", out)  # exists, no --force
+    assert again.returncode == 2 and "--force" in again.stderr
+    assert json.loads(out.read_text()) == printed  # untouched
+    assert cli("fit").returncode == 2 and "Missing argument" in cli("fit").stderr
+
+
 def test_models():
     res = run("models")
     assert res.exit_code == 0
