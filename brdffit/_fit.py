@@ -317,13 +317,46 @@ def _single_solves(cfg: _Config, base, d: _Data, u0, wi, wo, sub_rows):
     return _solves_body(cfg, base, _with_geometry(d, wi, wo), u0, sub_rows)
 
 
-# A single fit runs as two compiled programs, the starts and the solves (fit_many's batch
-# program is one): two smaller programs, which the CLI's first run compiles side by side
-# (_run_program). Measured, N = 10⁴ (the CLI's program, one stage), export + compile + run
-# in a fresh process, five each: one program 2.45–2.83 s (median 2.57), two compiled side
-# by side 2.21–2.51 s (2.33).
-_program_starts = filter_jit(_single_starts)
-_program_solves = filter_jit(_single_solves)
+class _SinglePrograms:
+    """A single fit's two compiled programs, its starts (:func:`_single_starts`) and its
+    solves (:func:`_single_solves`), as functions of the flat array leaves of
+    (model, data, grid, given starts, wi, wo, subsample rows): ``treedef`` and ``static``
+    (the non-array parts) are fixed per instance, one per distinct problem structure.
+
+    Two smaller programs instead of one, which a CLI run compiles side by side
+    (:func:`_exported_calls`). Measured, N = 10⁴ (the CLI's program, one stage), export +
+    compile + run in a fresh process, five each: one program 2.45–2.83 s (median 2.57),
+    two compiled side by side 2.21–2.51 s (2.33). Flat leaves and ``jax.jit``, not
+    ``eqx.filter_jit``: the latter's per-call Python work measured ~450 µs (N = 10⁴: a
+    starts' program call 1.08 ms against 0.64 ms), paid by every steady-state fit.
+    """
+
+    def __init__(self, cfg: _Config, static, treedef):
+        self.cfg, self.static, self.treedef = cfg, static, treedef
+        self.starts = jit(self.flat_starts)
+        self.solves = jit(self.flat_solves)
+
+    def _args(self, xs):
+        return eqx.combine(jax.tree_util.tree_unflatten(self.treedef, xs), self.static)
+
+    def flat_starts(self, *xs):
+        return _single_starts(self.cfg, *self._args(xs))
+
+    def flat_solves(self, *xs):  # the leaves, then the starts u0
+        b, d, gu, eu, wi, wo, rows = self._args(xs[:-1])
+        return _single_solves(self.cfg, b, d, xs[-1], wi, wo, rows)
+
+
+_SINGLE: dict = {}  # (cfg, static, treedef) → its _SinglePrograms
+
+
+def _single_programs(cfg: _Config, static, treedef) -> _SinglePrograms:
+    key = (cfg, static, treedef)
+    progs = _SINGLE.get(key)
+    if progs is None:
+        progs = _SINGLE[key] = _SinglePrograms(cfg, static, treedef)
+    return progs
+
 
 # --- the single-fit programs, serialised (jax.export) next to the compilation cache --------
 # A one-off fit (the CLI, one file) of at most this many samples finds its starts on all
@@ -335,38 +368,35 @@ ONE_OFF_SINGLE_STAGE_N = 16384
 # measured faster in steady state (N = 10⁵: 26 + 2 ms instead of 34–38 ms; equal at MERL size).
 DEFER_GEOMETRY_N = 32768
 def _run_program(prob: "_Problem") -> dict:
-    """:func:`_program_starts` then :func:`_program_solves`, or their serialised copies from
-    the cache dir (skips tracing them).
+    """A single fit's programs (:class:`_SinglePrograms`: starts, then solves), or their
+    serialised copies from the cache dir (skips tracing them).
 
     A process that fits one file (the CLI) spends much of its time tracing and compiling the
     programs; with jax's persistent compilation cache on, ``jax.export`` stores each traced
     program (StableHLO, geometry included) once under the cache dir, keyed by
-    :func:`_export_key`, and a later process deserialises it (its compiled code then comes
-    from jax's cache). The two are compiled (or read from jax's cache) side by side, the
-    starts' program in a worker thread: XLA compiles without holding the GIL.
+    :func:`_export_key`, and a later process deserialises them (their compiled code then
+    comes from jax's cache), compiled side by side (:func:`_exported_calls`).
     Without a cache dir, for models defined outside brdffit (their sources are not in the
     key), or on any failure, the programs are traced as usual.
     """
-    cfg, base, data, grid_u, extra_u = (prob.cfg, prob.base, prob.data, prob.grid_u,
-                                        prob.extra_u)
-    wi, wo, rows = prob.wi, prob.wo, prob.sub_rows
+    cfg, grid_u, extra_u = prob.cfg, prob.grid_u, prob.extra_u
+    dyn, static = eqx.partition((prob.base, prob.data, grid_u, extra_u, prob.wi, prob.wo,
+                                 prob.sub_rows), eqx.is_array)
+    leaves, treedef = jax.tree_util.tree_flatten(dyn)
+    progs = _single_programs(cfg, static, treedef)
 
     def traced() -> dict:
-        u0 = _program_starts(cfg, base, data, grid_u, extra_u, wi, wo, rows)
-        return _program_solves(cfg, base, data, u0, wi, wo, rows)
+        return progs.solves(*leaves, progs.starts(*leaves))
 
     folder = _export_dir()
     if folder is None or not cfg.cls.__module__.startswith("brdffit."):
         return traced()
     try:
-        dyn, static = eqx.partition((base, data, grid_u, extra_u, wi, wo, rows), eqx.is_array)
-        leaves, treedef = jax.tree_util.tree_flatten(dyn)
         key = _export_key(cfg, static, treedef, leaves)
         calls = _EXPORTED.get(key)
         if calls is None:
             calls = _EXPORTED[key] = _exported_calls(
-                cfg, static, treedef, leaves, folder, key,
-                None if extra_u is None else extra_u.shape[0],
+                progs, leaves, folder, key, None if extra_u is None else extra_u.shape[0],
                 np.result_type(*[a for a in (grid_u, extra_u) if a is not None]))
         starts, solves = calls
         return solves(*leaves, starts(*leaves))
@@ -374,24 +404,14 @@ def _run_program(prob: "_Problem") -> dict:
         return traced()
 
 
-def _exported_calls(cfg: _Config, static, treedef, leaves, folder: str, key: str,
+def _exported_calls(progs: _SinglePrograms, leaves, folder: str, key: str,
                     extra_u_rows: int | None, dtype):
-    """The compiled calls of the two single-fit programs, deserialised from ``folder`` (or
-    traced and stored there, :func:`_load_or_export`); compiled side by side."""
+    """The compiled calls of a single fit's two programs, deserialised from ``folder`` (or
+    traced and stored there, :func:`_load_or_export`), compiled side by side: the solves'
+    program (the larger, ~2/3 of the time) in a worker thread while this one traces and
+    compiles the starts' program (XLA compiles without holding the GIL)."""
     import os
     from concurrent.futures import ThreadPoolExecutor
-
-    def args(xs):
-        b, d, gu, eu, wi, wo, rows = eqx.combine(jax.tree_util.tree_unflatten(treedef, xs),
-                                                 static)
-        return b, d, gu, eu, wi, wo, rows
-
-    def flat_starts(*xs):
-        return _single_starts(cfg, *args(xs))
-
-    def flat_solves(*xs):
-        b, d, gu, eu, wi, wo, rows = args(xs[:-1])
-        return _single_solves(cfg, b, d, xs[-1], wi, wo, rows)
 
     # The same compiler options as the traced programs: the same numbers with and without
     # the cache. (XLA's backend optimisation level 0, which earlier passes used here for
@@ -402,18 +422,18 @@ def _exported_calls(cfg: _Config, static, treedef, leaves, folder: str, key: str
     def lowered(exp, xs):
         return jax.jit(exp.call, compiler_options=compiler_options()).lower(*xs)
 
-    # The solves' program first (the larger, ~2/3 of the time): it compiles in a worker
-    # thread while this one traces and compiles the starts' program. The lowering stays
-    # here: it is Python (and the first one initialises jax's LAPACK, importing scipy).
+    cfg = progs.cfg
     n_starts = (0 if extra_u_rows is None else extra_u_rows) + cfg.n_grid_starts
     u0 = jax.ShapeDtypeStruct((n_starts, cfg.n_free), dtype)
-    exp_solves = _load_or_export(os.path.join(folder, key + "-solves.jaxexport"), flat_solves,
-                                 [*leaves, u0])
+    exp_solves = _load_or_export(os.path.join(folder, key + "-solves.jaxexport"),
+                                 progs.flat_solves, [*leaves, u0])
+    # Lowered here: it is Python (and the first one initialises jax's LAPACK, importing
+    # scipy); only the compile runs in the worker.
     low_solves = lowered(exp_solves, [*leaves, u0])
     with ThreadPoolExecutor(1) as pool:
         solves = pool.submit(low_solves.compile)
         exp_starts = _load_or_export(os.path.join(folder, key + "-starts.jaxexport"),
-                                     flat_starts, leaves)
+                                     progs.flat_starts, leaves)
         out = exp_starts.out_avals[0]
         if (out.shape, out.dtype) != (u0.shape, u0.dtype):
             raise ValueError(f"starts {out} do not match the solves' program's {u0}")
