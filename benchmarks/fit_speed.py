@@ -63,7 +63,8 @@ FULL = {
     "scipy_repeats": {1_000: 7, 10_000: 5, 100_000: 3, MERL_N: 1},
     "rgb_n": MERL_N, "rgb_repeats": 2, "rgb_scipy_repeats": 1,
     "batch": (1024, 1_000), "batch_scipy": 64, "batch_repeats": 3, "batch_hard": 20,
-    "cli_n": 10_000, "cli_cold_runs": 3, "cli_warm_runs": 3, "rss_n": MERL_N, "rss_channels": (1, 3),
+    "cli_n": 10_000, "cli_cold_runs": 3, "cli_warm_runs": 3,
+    "rss_n": MERL_N, "rss_channels": (1, 3),
 }
 SMOKE = {
     "sizes": [500],
@@ -241,18 +242,32 @@ def jacobian_evaluator(meas):
     import jax
 
     import brdffit._fit_solver as S  # noqa: N812
+    from brdffit._xla import jit
 
     prob = fit_problem(meas)
-    cfg, base, d = prob.cfg, prob.base, prob.data
-    # model and data as arguments, as the fit program has them (closed over, they would be
-    # compiled in as constants)
-    ev = eqx.filter_jit(lambda u, base, d: S._solver_fn(cfg, base, d)(u, None))
-    u = jax.numpy.zeros(cfg.n_free)
-    jax.block_until_ready(ev(u, base, d))
+    cfg = prob.cfg
+    # Model and data as arguments, as the fit program has them (closed over, they would be
+    # compiled in as constants), already on the device, as they are inside the fit's
+    # solver loop: given host (numpy) arrays, every call would also copy the data in
+    # (measured, N = 10⁴: 527 against 331 µs per evaluation), which no solver step does.
+    # Called with the flat array leaves (jax.jit, not eqx.filter_jit, whose per-call Python
+    # work is not part of a step either).
+    dyn, static = eqx.partition((prob.base, prob.data), eqx.is_array)
+    leaves, treedef = jax.tree_util.tree_flatten(dyn)
+    leaves = jax.device_put(leaves)
+
+    def evaluate(u, *xs):
+        base, d = eqx.combine(jax.tree_util.tree_unflatten(treedef, xs), static)
+        return S._solver_fn(cfg, base, d)(u, None)
+
+    ev = jit(evaluate)
+    us = [jax.device_put(np.full(cfg.n_free, 1e-3 * k)) for k in range(64)]
+    jax.block_until_ready(ev(us[0], *leaves))
 
     def once(k: int) -> float:
+        u = us[k % len(us)]  # a new point each time, made before the clock starts
         t0 = time.perf_counter()
-        jax.block_until_ready(ev(u + 1e-3 * k, base, d))
+        jax.block_until_ready(ev(u, *leaves))
         return time.perf_counter() - t0
 
     return once
@@ -552,7 +567,8 @@ def main(argv=None) -> int:
 
     # Peak memory and the CLI in fresh processes.
     rss = {c: measure_rss(cfg["rss_n"], c) for c in cfg["rss_channels"]}
-    cli = None if args.skip_cli else cli_runs(cfg["cli_n"], cfg["cli_warm_runs"], cfg["cli_cold_runs"])
+    cli = None if args.skip_cli else cli_runs(cfg["cli_n"], cfg["cli_warm_runs"],
+                                              cfg["cli_cold_runs"])
 
     # Targets.
     big = [n for n in cfg["sizes"] if n >= 100_000]
