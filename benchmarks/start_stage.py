@@ -67,7 +67,8 @@ def case(name: str, meas, model: str, exhaustive: bool = False) -> dict:
         return np.where(np.isfinite(c), np.asarray(c), np.inf)
 
     def solved(c):  # each start solved under config c; a NaN solve falls back to its start
-        out = S._solve_lanes(c, base, sub, u0)  # as the fit program solves its starts
+        # one after another, as the fit program solves its starts
+        out = jax.lax.map(lambda u: S._solve(c, base, sub, u), u0)
         ok = jnp.all(jnp.isfinite(out[0]), axis=1)[:, None]
         return cost_of(jnp.where(ok, out[0], u0)), np.asarray(out[2])
 

@@ -33,13 +33,13 @@ model f_r(ωi → ωo; p) minimising ½ Σ r(f_model, f_meas)² for a residual r
    of samples, so the N×P Jacobian is never stored and the loop state holds no model
    intermediates. Gauss–Newton and Dogleg (stock optimistix) are selectable. The solver's
    ``init``/``step``/``terminate`` run in one ``lax.while_loop`` of brdffit's
-   (``_fit_solver._solve_lanes``), as optimistix's ``iterative_solve`` runs them, without
+   (``_fit_solver._solve``), as optimistix's ``iterative_solve`` runs them, without
    ``least_squares``'s differentiable wrapper; a fit's starts are solved one after another
    (``lax.map`` of that one solve: traced and compiled once).
-5. **Compiled once** per (model, data shape, options): a single fit is two
-   ``eqx.filter_jit`` programs, its starts and then its solves, refinement and final
-   Jacobian (two smaller programs, which a CLI run compiles side by side in two threads,
-   ``_run_program``). :func:`fit_many` compiles one
+5. **Compiled once** per (model, data shape, options): a single fit is two jitted
+   programs of the flat array leaves (``_SinglePrograms``), its starts and then its solves,
+   refinement and final Jacobian (two smaller programs, which a CLI run compiles side by
+   side in two threads, ``_exported_calls``). :func:`fit_many` compiles one
    program for a whole batch, not a Python loop of compiles nor a ``vmap`` of whole
    while-loops (which would run every fit as long as the slowest): small items (starts on
    all samples) are solved in a *pool* of vectorised lanes, each lane taking the next
@@ -196,8 +196,9 @@ def _solves_body(cfg: _Config, base: AbstractBRDF, d: _Data, u0, sub_rows=None) 
     sub = _start_data(cfg, d, sub_rows)
     # The starts are solved one after another (one solve, traced and compiled once, run for
     # each start by lax.map; each stops at its own step count). Measured against solving
-    # them side by side (_solve_lanes: one while-loop whose vectorised steps serve every
-    # start until the slowest stops), one process, the two programs interleaved, medians of
+    # them side by side (the ninth pass's _solve_lanes: one while-loop whose vectorised
+    # steps served every start until the slowest stopped), one process, the two programs
+    # interleaved, medians of
     # 21: N = 10³ 1.72 → 1.47 ms, 4 000: 5.19 → 4.71, 10⁴ (starts on all): 10.6 → 10.6,
     # 16 384 (all): 15.7 → 15.1, 10⁵: 15.5 → 16.0, 1.458·10⁶: 182 → 181 ms; the first fit
     # (trace + compile) 2.24 → 1.99 s at 16 384 and 3.56 → 2.92 s at 1.458·10⁶.

@@ -235,19 +235,6 @@ def _solver_fn(cfg: _Config, base: AbstractBRDF, d: _Data):
     return lambda u, args: (residual(u), None)
 
 
-def _solve(cfg: _Config, base: AbstractBRDF, d: _Data, u0: Array, with_jtj: bool = False):
-    """One least-squares solve from ``u0``: (u, result code, steps), and with ``with_jtj``
-    (LM only) JᵀJ of the residuals w.r.t. u at the returned point (the solver's last
-    accepted point, whose normal matrix the LM descent keeps). :func:`_solve_lanes` with
-    one start.
-
-    The function handed to the solver is :func:`_solver_fn`: for LM the residuals and the
-    normal equations of each trial point from one evaluation (nothing of the model is kept
-    in the loop state); for the other solvers the rematerialised residual.
-    """
-    return tuple(a[0] for a in _solve_lanes(cfg, base, d, u0[None], with_jtj))
-
-
 def _code(result) -> Array:
     """An optimistix ``RESULTS`` value as its int32 code (0: successful)."""
     return jnp.asarray(result._value, dtype=jnp.int32)
@@ -289,77 +276,47 @@ class _SolverOps(eqx.Module):
         return (u_new, state_new, *self.terminate(u, state_new, d))
 
 
-def _solve_lanes(cfg: _Config, base: AbstractBRDF, d: _Data, u0: Array, with_jtj: bool = False):
-    """Solves of one problem from S starts ``u0`` (S, P), stepped together: per start what
-    :func:`_solve` returns, stacked (u (S, P), result codes (S,), steps (S,), with
-    ``with_jtj`` (LM) JᵀJ (S, P, P)).
+def _solve(cfg: _Config, base: AbstractBRDF, d: _Data, u0: Array, with_jtj: bool = False):
+    """One least-squares solve from ``u0`` (P,): (u, result code, steps), and with
+    ``with_jtj`` (LM only) JᵀJ of the residuals w.r.t. u at the returned point (the solver's
+    last accepted point, whose normal matrix the LM descent keeps).
 
-    The same solves as ``vmap(_solve)`` (each start stops where its own solve stops, the
-    others run on), composed from the solver's own ``init``/``step``/``terminate``
-    vmapped over the starts inside one ``lax.while_loop``, exactly as optimistix's
-    ``iterative_solve`` calls them for one problem. What it leaves out is only tracing
-    work: a ``vmap`` of whole ``least_squares`` calls re-traces the while-loop's body under
-    batching until the batched carry settles, and ``optx.least_squares``'s differentiable
-    wrapper (implicit adjoint, closure conversion) is of no use to a fit nothing
-    differentiates through. Measured on the CLI's program (N = 10⁴, one stage, 4 starts):
-    tracing 0.93–1.10 → 0.55 s, a cold ``brdffit fit`` 6.4–7.1 → 5.0–6.1 s (then still
-    compiled at optimisation level 0, since removed); the results
-    are bit-identical to ``vmap`` of ``least_squares`` (tests/test_fit_solver.py).
+    The function handed to the solver is :func:`_solver_fn`: for LM the residuals and the
+    normal equations of each trial point from one evaluation (nothing of the model is kept
+    in the loop state); for the other solvers the rematerialised residual.
+
+    The solver's own ``init``/``step``/``terminate`` in one ``lax.while_loop``, exactly as
+    optimistix's ``iterative_solve`` calls them, without ``optx.least_squares``'s
+    differentiable wrapper (implicit adjoint, closure conversion), of no use to a fit
+    nothing differentiates through. The results are bit-identical to ``least_squares``
+    (tests/test_fit_solver.py). Measured on the CLI's program (N = 10⁴, one stage, then
+    with 4 starts stepped side by side): tracing 0.93–1.10 → 0.55 s.
     """
-    s, p = u0.shape
     if cfg.n_free == 0:
-        return u0, jnp.zeros(s, jnp.int32), jnp.zeros(s, jnp.int32)
+        return u0, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32)
     assert not with_jtj or cfg.solver == "lm"
     ops = _SolverOps(cfg, base, d.y.size)
     ok_code = _code(optx.RESULTS.successful)
-
-    def init(u):
-        state = ops.init(u, d)
-        return (state, *ops.terminate(u, state, d))
-
-    def step(u, state):
-        return ops.step(u, state, d)
-
-    # filter_vmap: the solver state also holds non-array parts (the linearisation's jaxpr).
-    # One start: no vmap (a vmap of size 1 measured 2× slower at MERL size).
-    state0, term0, res0 = _over_lanes(init, s)(u0)
-    dyn0, static = eqx.partition(state0, eqx.is_array)
-    step_all = _over_lanes(step, s)
+    state0 = ops.init(u0, d)
+    term0, res0 = ops.terminate(u0, state0, d)
+    dyn0, static = eqx.partition(state0, eqx.is_array)  # the state also holds a jaxpr
 
     def running(c):
         _, steps, _, term, res = c
         return ~term & (res == ok_code) & (steps < cfg.max_steps)
 
     def body(c):
-        u, steps, dyn, term, res = c
-        u_n, state_n, term_n, res_n = step_all(u, eqx.combine(dyn, static))
-        go = running(c)
-        pick = lambda new, old: jnp.where(  # noqa: E731
-            go.reshape(go.shape + (1,) * (jnp.ndim(old) - 1)), new, old)
-        dyn_n = jax.tree_util.tree_map(pick, eqx.partition(state_n, eqx.is_array)[0], dyn)
-        return (pick(u_n, u), steps + go, dyn_n, pick(term_n, term), pick(res_n, res))
+        u, steps, dyn, _, _ = c
+        u_n, state_n, term_n, res_n = ops.step(u, eqx.combine(dyn, static), d)
+        return (u_n, steps + 1, eqx.partition(state_n, eqx.is_array)[0], term_n, res_n)
 
-    c0 = (u0, jnp.zeros(s, jnp.int32), dyn0, term0, res0)
-    u, steps, dyn, term, res = jax.lax.while_loop(lambda c: jnp.any(running(c)), body, c0)
+    c0 = (u0, jnp.zeros((), jnp.int32), dyn0, term0, res0)
+    u, steps, dyn, term, res = jax.lax.while_loop(running, body, c0)
     res = jnp.where((res == ok_code) & ~term, _code(optx.RESULTS.nonlinear_max_steps_reached),
                     res)
     if with_jtj:
         return u, res, steps, eqx.combine(dyn, static).descent_state.jtj
     return u, res, steps
-
-
-def _over_lanes(f, lanes: int):
-    """``f`` mapped over the leading axis of every array argument and output: vmapped for
-    several lanes; for one, called on the squeezed arrays (outputs given the axis back)."""
-    if lanes > 1:
-        return eqx.filter_vmap(f)
-    lift = lambda t, g: jax.tree_util.tree_map(lambda a: g(a) if eqx.is_array(a) else a, t)  # noqa: E731
-
-    def one(*args):
-        out = f(*lift(args, lambda a: a[0]))
-        return lift(out, lambda a: a[None])
-
-    return one
 
 
 # --- many independent solves: a pool of vectorised lanes ------------------------------------

@@ -74,10 +74,11 @@ def test_normal_equations_equal_the_jacobian_products(channels, loss, block, mon
 @pytest.mark.parametrize("channels,loss,solver,max_steps", [
     (1, "relative", "lm", None), (3, "chi2", "lm", 6), (1, "log", "dogleg", None),
 ])
-def test_lanes_reproduce_optimistix_least_squares(channels, loss, solver, max_steps):
-    # brdffit's own loop over the solver's init/step/terminate (all starts stepped
-    # together) is optimistix's iterative_solve for each start: the same points, result
-    # codes (max_steps 6: "max steps reached" for some), step counts and JᵀJ, to the bit.
+def test_solve_reproduces_optimistix_least_squares(channels, loss, solver, max_steps):
+    # brdffit's own loop over the solver's init/step/terminate is optimistix's
+    # iterative_solve: for each start, solved one after another as the fit program does,
+    # the same points, result codes (max_steps 6: "max steps reached" for some), step
+    # counts and JᵀJ, to the bit.
     import optimistix as optx
 
     prob = _problem(channels, loss)
@@ -96,12 +97,13 @@ def test_lanes_reproduce_optimistix_least_squares(channels, loss, solver, max_st
                sol.stats["num_steps"])
         return (*out, sol.state.descent_state.jtj) if lm else out
 
-    # all starts together (vmap: XLA vectorises them alike), then one start on its own
-    ref = jax.jit(jax.vmap(one, in_axes=(0, None)))(u0, d)
-    lanes = jax.jit(lambda u0, d: S._solve_lanes(cfg, base, d, u0, with_jtj=lm))(u0, d)
+    # every start in turn (lax.map, as _solves_body), then one start on its own
+    ref = jax.jit(lambda u0, d: jax.lax.map(lambda u: one(u, d), u0))(u0, d)
+    ours = jax.jit(lambda u0, d: jax.lax.map(
+        lambda u: S._solve(cfg, base, d, u, with_jtj=lm), u0))(u0, d)
     ref_1 = jax.jit(one)(u0[2], d)
     single = jax.jit(lambda u, d: S._solve(cfg, base, d, u, with_jtj=lm))(u0[2], d)
-    for a, b in zip(ref + ref_1, lanes + single, strict=True):
+    for a, b in zip(ref + ref_1, ours + single, strict=True):
         np.testing.assert_array_equal(np.asarray(b), np.asarray(a))
     assert max_steps is None or np.any(np.asarray(ref[1]) != 0)  # some ran out of steps
 
