@@ -336,6 +336,17 @@ class _SinglePrograms:
         self.cfg, self.static, self.treedef = cfg, static, treedef
         self.starts = jit(self.flat_starts)
         self.solves = jit(self.flat_solves)
+        self._keys: dict = {}  # leaf shapes/dtypes → their _export_key
+
+    def export_key(self, leaves) -> str:
+        """:func:`_export_key` of these programs at these leaves, hashed once per leaf
+        signature (it hashes the config's and the model's reprs: ~330 µs per fit at
+        N = 10⁴, for every fit with a cache dir before it was kept)."""
+        sig = tuple((a.shape, a.dtype) for a in leaves)
+        key = self._keys.get(sig)
+        if key is None:
+            key = self._keys[sig] = _export_key(self.cfg, self.static, self.treedef, leaves)
+        return key
 
     def _args(self, xs):
         return eqx.combine(jax.tree_util.tree_unflatten(self.treedef, xs), self.static)
@@ -393,7 +404,7 @@ def _run_program(prob: "_Problem") -> dict:
     if folder is None or not cfg.cls.__module__.startswith("brdffit."):
         return traced()
     try:
-        key = _export_key(cfg, static, treedef, leaves)
+        key = progs.export_key(leaves)
         calls = _EXPORTED.get(key)
         if calls is None:
             calls = _EXPORTED[key] = _exported_calls(

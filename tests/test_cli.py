@@ -80,7 +80,8 @@ def test_python_m_brdffit_exit_codes_and_output(tmp_path):
     again = cli("fit", data, "--model", "lambert", "-o", out)  # exists, no --force
     assert again.returncode == 2 and "--force" in again.stderr
     assert json.loads(out.read_text()) == printed  # untouched
-    assert cli("fit").returncode == 2 and "Missing argument" in cli("fit").stderr
+    usage = cli("fit")
+    assert usage.returncode == 2 and "Missing argument" in usage.stderr
 
 
 def test_models():

@@ -1,5 +1,5 @@
-"""The serialised fit program (jax.export under the compilation cache dir) gives the traced
-program's results, and a stored program is really reused by a later load."""
+"""The serialised fit programs (jax.export under the compilation cache dir) give the traced
+programs' results, and stored programs are really reused by a later load."""
 
 import pathlib
 import subprocess
