@@ -27,19 +27,21 @@ model f_r(ωi → ωo; p) minimising ½ Σ r(f_model, f_meas)² for a residual r
    (JᵀJ + λsI)δ = −Jᵀr (s = trace(JᵀJ)/P) are formed as P×P matrices with the residuals
    of each trial point (one model evaluation per step) and solved by Cholesky for every
    trial λ; a solve stops as soon as the Gauss–Newton step from an accepted point is
-   below the tolerance (besides optimistix's Cauchy test on the last step). JᵀJ and
-   Jᵀr are exact (forward-mode JAX) and assembled from one tangent per parameter *slot*
-   (kd, ks, m, η — not per channel) and the loss's elementwise slope, streamed over blocks
-   of samples, so the N×P Jacobian is never stored and the loop state holds no model
-   intermediates. Gauss–Newton and Dogleg (stock optimistix) are selectable. The solver's
-   ``init``/``step``/``terminate`` run in one ``lax.while_loop`` of brdffit's
-   (``_fit_solver._solve``), as optimistix's ``iterative_solve`` runs them, without
-   ``least_squares``'s differentiable wrapper; a fit's starts are solved one after another
-   (``lax.map`` of that one solve: traced and compiled once).
-5. **Compiled once** per (model, data shape, options): a single fit is two jitted
-   programs of the flat array leaves (``_SinglePrograms``), its starts and then its solves,
-   refinement and final Jacobian (two smaller programs, which a CLI run compiles side by
-   side in two threads, ``_exported_calls``). :func:`fit_many` compiles one
+   below the tolerance (besides optimistix's Cauchy test on the last step, on u and on the
+   residual norm ‖r‖). JᵀJ, Jᵀr and rᵀr are exact (forward-mode JAX) and assembled from
+   one tangent per parameter *slot* (kd, ks, m, η — not per channel) and the loss's
+   elementwise slope, streamed over blocks of samples, so the N×P Jacobian is never stored
+   and the loop state holds nothing per sample (``_fit_solver._solver_fn``). Gauss–Newton
+   and Dogleg (stock optimistix) are selectable. The solver's ``init``/``step``/
+   ``terminate`` run in one ``lax.while_loop`` of brdffit's (``_fit_solver._solve``), as
+   optimistix's ``iterative_solve`` runs them, without ``least_squares``'s differentiable
+   wrapper; a fit's starts are solved one after another (``lax.map`` of that one solve:
+   traced and compiled once).
+5. **Compiled once** per (model, data shape, options): a single fit is one jitted
+   program of the flat array leaves (``_SinglePrograms.whole``); with a cache dir (the CLI)
+   it is stored and loaded as two, its starts and then its solves, refinement and final
+   Jacobian (smaller programs, which a CLI run compiles side by side in two threads,
+   ``_exported_calls``). :func:`fit_many` compiles one
    program for a whole batch, not a Python loop of compiles nor a ``vmap`` of whole
    while-loops (which would run every fit as long as the slowest): small items (starts on
    all samples) are solved in a *pool* of vectorised lanes, each lane taking the next
@@ -318,16 +320,27 @@ def _single_solves(cfg: _Config, base, d: _Data, u0, wi, wo, sub_rows):
     return _solves_body(cfg, base, _with_geometry(d, wi, wo), u0, sub_rows)
 
 
+def _single_whole(cfg: _Config, base, d: _Data, grid_u, extra_u, wi, wo, sub_rows):
+    """A single fit as one program: its starts, then its solves (:func:`_program_body`)."""
+    return _program_body(cfg, base, _with_geometry(d, wi, wo), grid_u, extra_u,
+                         sub_rows=sub_rows)
+
+
 class _SinglePrograms:
-    """A single fit's two compiled programs, its starts (:func:`_single_starts`) and its
-    solves (:func:`_single_solves`), as functions of the flat array leaves of
+    """A single fit's compiled programs, as functions of the flat array leaves of
     (model, data, grid, given starts, wi, wo, subsample rows): ``treedef`` and ``static``
     (the non-array parts) are fixed per instance, one per distinct problem structure.
 
-    Two smaller programs instead of one, which a CLI run compiles side by side
-    (:func:`_exported_calls`). Measured, N = 10⁴ (the CLI's program, one stage), export +
-    compile + run in a fresh process, five each: one program 2.45–2.83 s (median 2.57),
-    two compiled side by side 2.21–2.51 s (2.33). Flat leaves and ``jax.jit``, not
+    ``whole`` (:func:`_single_whole`) is the fit as one program, what a fit runs without a
+    cache dir: one call, the data transferred and a deferred geometry computed once.
+    Measured, one process, interleaved, medians of 101: N = 10⁴ 5.69 → 5.57 ms, 3·10⁴ 9.19
+    → 8.64 ms against the two programs below; the results are the same to the bit
+    (tests/test_fit_export.py compares them). ``starts`` (:func:`_single_starts`) and
+    ``solves`` (:func:`_single_solves`) are the same fit as two smaller programs, which a
+    CLI run with a cache dir exports and compiles side by side (:func:`_exported_calls`).
+    Measured, N = 10⁴ (the CLI's program, one stage), export + compile + run in a fresh
+    process, five each: one program 2.45–2.83 s (median 2.57), two compiled side by side
+    2.21–2.51 s (2.33). Flat leaves and ``jax.jit``, not
     ``eqx.filter_jit``: the latter's per-call Python work measured ~450 µs (N = 10⁴: a
     starts' program call 1.08 ms against 0.64 ms), paid by every steady-state fit.
     """
@@ -336,6 +349,7 @@ class _SinglePrograms:
         self.cfg, self.static, self.treedef = cfg, static, treedef
         self.starts = jit(self.flat_starts)
         self.solves = jit(self.flat_solves)
+        self.whole = jit(self.flat_whole)
         self._keys: dict = {}  # leaf shapes/dtypes → their _export_key
 
     def export_key(self, leaves) -> str:
@@ -357,6 +371,9 @@ class _SinglePrograms:
     def flat_solves(self, *xs):  # the leaves, then the starts u0
         b, d, gu, eu, wi, wo, rows = self._args(xs[:-1])
         return _single_solves(self.cfg, b, d, xs[-1], wi, wo, rows)
+
+    def flat_whole(self, *xs):
+        return _single_whole(self.cfg, *self._args(xs))
 
 
 _SINGLE: dict = {}  # (cfg, static, treedef) → its _SinglePrograms
@@ -380,8 +397,8 @@ ONE_OFF_SINGLE_STAGE_N = 16384
 # measured faster in steady state (N = 10⁵: 26 + 2 ms instead of 34–38 ms; equal at MERL size).
 DEFER_GEOMETRY_N = 32768
 def _run_program(prob: "_Problem") -> dict:
-    """A single fit's programs (:class:`_SinglePrograms`: starts, then solves), or their
-    serialised copies from the cache dir (skips tracing them).
+    """A single fit's program (:class:`_SinglePrograms`: the whole fit), or with a cache
+    dir its serialised copies as two programs, starts then solves (skips tracing them).
 
     A process that fits one file (the CLI) spends much of its time tracing and compiling the
     programs; with jax's persistent compilation cache on, ``jax.export`` stores each traced
@@ -398,7 +415,7 @@ def _run_program(prob: "_Problem") -> dict:
     progs = _single_programs(cfg, static, treedef)
 
     def traced() -> dict:
-        return progs.solves(*leaves, progs.starts(*leaves))
+        return progs.whole(*leaves)
 
     folder = _export_dir()
     if folder is None or not cfg.cls.__module__.startswith("brdffit."):

@@ -95,11 +95,12 @@ def _lobe_slot_tangents(cfg: _Config, model: AbstractBRDF, g: Geometry, shape):
 
 
 def _normal_block(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv: Array,
-                  with_residual: bool = False):
+                  with_cost: bool = False):
     """JᵀJ (P, P) and Jᵀr (P,) of one block of samples, J with respect to v where x = x(v)
     elementwise with slope ``dxdv`` (u-space in the solver, x-space for the covariance);
-    with ``with_residual`` also the residuals (N, C) as :func:`_residual` gives them (0
-    where not fitted, non-finite values kept), from the same model evaluation.
+    with ``with_cost`` also rᵀr, the sum of the squared residuals as :func:`_residual` gives
+    them (0 where not fitted, non-finite values kept: a non-finite residual makes it
+    non-finite), from the same model evaluation.
 
     J is assembled from the slot tangents and the loss's elementwise slope ρ'(f):
     J[(n,c), p] = ρ'(f_nc) · ∂f_nc/∂x_p · dx_p/dv_p, zero where a value is not fitted.
@@ -123,41 +124,36 @@ def _normal_block(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv: Ar
     Jt = jnp.where(jnp.isfinite(Jt), Jt, 0.0)
     Jr = Jt.T  # (N·C, P) row layout: measured 640 vs 740 ms per MERL-size fit
     out = Jr.T @ Jr, Jr.T @ r.reshape(-1)
-    return (*out, r_fit) if with_residual else out
+    return (*out, jnp.sum(r_fit * r_fit)) if with_cost else out
 
 
 def _normal_equations(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv: Array,
-                      with_residual: bool = False):
-    """JᵀJ and Jᵀr over all samples (and the residuals, see :func:`_normal_block`). Large
-    data: blocks of NORMAL_BLOCK rows summed in a scan (plus one block for the remainder),
-    so the N×P Jacobian is never stored."""
+                      with_cost: bool = False):
+    """JᵀJ and Jᵀr over all samples (and rᵀr, see :func:`_normal_block`). Large data:
+    blocks of NORMAL_BLOCK rows summed in a scan (plus one block for the remainder), so
+    the N×P Jacobian is never stored."""
     n = d.y.shape[0]
     nb = n // NORMAL_BLOCK
     if nb < 2:
-        return _normal_block(cfg, base, d, x, dxdv, with_residual)
+        return _normal_block(cfg, base, d, x, dxdv, with_cost)
     m = nb * NORMAL_BLOCK
 
     def add(acc, i):
         # each block sliced inside the loop (slicing all blocks up front copies the data)
         db = jax.tree_util.tree_map(
             lambda a: jax.lax.dynamic_slice_in_dim(a, i * NORMAL_BLOCK, NORMAL_BLOCK), d)
-        out = _normal_block(cfg, base, db, x, dxdv, with_residual)
-        return (acc[0] + out[0], acc[1] + out[1]), (out[2] if with_residual else None)
+        out = _normal_block(cfg, base, db, x, dxdv, with_cost)
+        return tuple(a + o for a, o in zip(acc, out, strict=True)), None
 
     p = cfg.n_free
     zero = (jnp.zeros((p, p), x.dtype), jnp.zeros((p,), x.dtype))
-    (h, g), rs = jax.lax.scan(add, zero, jnp.arange(nb))
-    if with_residual:
-        rs = [rs.reshape((m,) + rs.shape[2:])]
+    zero += (jnp.zeros((), x.dtype),) if with_cost else ()
+    acc, _ = jax.lax.scan(add, zero, jnp.arange(nb))
     if m < n:
         tail = _normal_block(cfg, base, jax.tree_util.tree_map(lambda a: a[m:], d), x, dxdv,
-                             with_residual)
-        h, g = h + tail[0], g + tail[1]
-        if with_residual:
-            rs.append(tail[2])
-    if with_residual:
-        return h, g, jnp.concatenate(rs) if len(rs) > 1 else rs[0]
-    return h, g
+                             with_cost)
+        acc = tuple(a + t for a, t in zip(acc, tail, strict=True))
+    return acc
 
 
 class _NormalEquations(eqx.Module):
@@ -167,6 +163,6 @@ class _NormalEquations(eqx.Module):
     base: AbstractBRDF
     d: _Data
 
-    def __call__(self, u: Array, with_residual: bool = False):
+    def __call__(self, u: Array, with_cost: bool = False):
         x, dxdu = jax.jvp(lambda u: _u_to_x(self.cfg, u), (u,), (jnp.ones_like(u),))
-        return _normal_equations(self.cfg, self.base, self.d, x, dxdu, with_residual)
+        return _normal_equations(self.cfg, self.base, self.d, x, dxdu, with_cost)

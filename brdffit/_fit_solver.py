@@ -144,7 +144,8 @@ class _NormalLevenbergMarquardt(optx.AbstractGaussNewton):
     and one more termination test.
 
     optimistix stops when the step just *accepted* passes the Cauchy test
-    (|Δu| ≤ atol + rtol·|u| and the same for the residuals): it takes one more step after
+    (|Δu| ≤ atol + rtol·|u| and the same for its "residuals", here the residual norm ‖r‖,
+    see :func:`_solver_fn`): it takes one more step after
     the solution is reached only to see that step is small. Here a solve also stops at an
     accepted point whose undamped Gauss–Newton step δ = −(JᵀJ)⁻¹Jᵀr — from the normal
     equations the descent has just formed there, no pass over the data — passes the same
@@ -214,21 +215,30 @@ def _solver_residual(cfg: _Config, base: AbstractBRDF, d: _Data):
 
 
 def _solver_fn(cfg: _Config, base: AbstractBRDF, d: _Data):
-    """(u, args) ↦ (residual vector (N·C,), aux), the function the solver minimises.
+    """(u, args) ↦ (residuals, aux), the function the solver minimises.
 
-    LM: aux is (JᵀJ, Jᵀr) at u, from the same model evaluation as the residuals
-    (:func:`_normal_equations`); u enters through ``stop_gradient``, since optimistix's
-    linearisation of the residuals is not used (the trust region and the descent work from
-    the normal equations), so it costs nothing and stores nothing. Other solvers: the
-    rematerialised residual (:func:`_solver_residual`) and no aux.
+    LM: the "residuals" are the one-element vector ‖r‖ = √(rᵀr) and aux is (JᵀJ, Jᵀr)
+    at u, all from one model evaluation, streamed over blocks of samples
+    (:func:`_normal_equations`). Everything the LM solver reads of the residuals is their
+    cost ½‖r‖² (the trust region's actual reduction) and the Cauchy termination test on
+    them, which is then |Δ‖r‖| ≤ atol + rtol·‖r‖ — a relative change of the cost, scipy's
+    and MINPACK's ftol test — instead of a test of every residual; the descent and the
+    predicted reduction work from the normal equations. So the solver's loop state holds
+    no N-long vector: nothing is stored per sample, selected after a rejected step or read
+    again by the termination test. Measured, the whole fit program, one process, old and
+    new interleaved (21 each; step counts and parameters identical, to the bit):
+    N = 10⁴ 3.80 → 3.58 ms, 10⁵ 27.1 → 24.1 ms, 1.458·10⁶ 228 → 193 ms.
+    u enters through ``stop_gradient``, since optimistix's linearisation of the residuals
+    is not used, so it costs nothing and stores nothing. Other solvers: the
+    rematerialised residual vector (N·C,) (:func:`_solver_residual`) and no aux.
     """
     if cfg.solver == "lm":
         normal = _NormalEquations(cfg, base, d)
 
         def fused(u, args):
             del args
-            h, g, r = normal(jax.lax.stop_gradient(u), with_residual=True)
-            return r.reshape(-1), (h, g)
+            h, g, ss = normal(jax.lax.stop_gradient(u), with_cost=True)
+            return jnp.sqrt(ss)[None], (h, g)
 
         return fused
     residual = _solver_residual(cfg, base, d)
@@ -247,7 +257,7 @@ class _SolverOps(eqx.Module):
 
     cfg: _Config = eqx.field(static=True)
     base: AbstractBRDF
-    n_res: int = eqx.field(static=True)  # residuals per problem (N·C)
+    n_res: int = eqx.field(static=True)  # residuals per problem (N·C; LM hands on ‖r‖ only)
 
     def _parts(self):
         def fn(u, d):
@@ -257,7 +267,8 @@ class _SolverOps(eqx.Module):
     def init(self, u: Array, d: _Data):
         solver, fn, tags, options = self._parts()
         p = u.shape[0]
-        f_struct = jax.ShapeDtypeStruct((self.n_res,), u.dtype)
+        f_struct = jax.ShapeDtypeStruct((1 if self.cfg.solver == "lm" else self.n_res,),
+                                        u.dtype)
         aux_struct = ((jax.ShapeDtypeStruct((p, p), u.dtype), jax.ShapeDtypeStruct((p,), u.dtype))
                       if self.cfg.solver == "lm" else None)
         return solver.init(fn, u, d, options, f_struct, aux_struct, tags)
@@ -281,8 +292,8 @@ def _solve(cfg: _Config, base: AbstractBRDF, d: _Data, u0: Array, with_jtj: bool
     ``with_jtj`` (LM only) JᵀJ of the residuals w.r.t. u at the returned point (the solver's
     last accepted point, whose normal matrix the LM descent keeps).
 
-    The function handed to the solver is :func:`_solver_fn`: for LM the residuals and the
-    normal equations of each trial point from one evaluation (nothing of the model is kept
+    The function handed to the solver is :func:`_solver_fn`: for LM the residual norm and
+    the normal equations of each trial point from one evaluation (nothing per sample is kept
     in the loop state); for the other solvers the rematerialised residual.
 
     The solver's own ``init``/``step``/``terminate`` in one ``lax.while_loop``, exactly as

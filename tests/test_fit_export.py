@@ -1,5 +1,6 @@
-"""The serialised fit programs (jax.export under the compilation cache dir) give the traced
-programs' results, and stored programs are really reused by a later load."""
+"""The serialised fit programs (jax.export under the compilation cache dir: the fit as two
+programs, starts and solves) give the traced program's results (the fit as one program) to
+the bit, and stored programs are really reused by a later load."""
 
 import pathlib
 import subprocess

@@ -63,10 +63,11 @@ def test_normal_equations_equal_the_jacobian_products(channels, loss, block, mon
     np.testing.assert_allclose(np.asarray(jtj), np.asarray(J.T @ J), rtol=0, atol=1e-12 * scale)
     np.testing.assert_allclose(np.asarray(jtr), np.asarray(J.T @ r), rtol=0,
                                atol=1e-12 * float(jnp.max(jnp.abs(J.T @ r))))
-    # the solver's fused evaluation: the same normal equations and the residuals (every
-    # block's rows in order, the remainder last)
+    # the solver's fused evaluation: the same normal equations and the residuals' norm ‖r‖
+    # (summed over every block, the remainder last), all the solver's state keeps of r
     r_f, (jtj_f, jtr_f) = jax.jit(lambda u: S._solver_fn(cfg, base, d)(u, None))(u)
-    np.testing.assert_allclose(np.asarray(r_f), np.asarray(r), rtol=1e-13, atol=1e-15)
+    assert r_f.shape == (1,)
+    np.testing.assert_allclose(np.asarray(r_f), [float(jnp.linalg.norm(r))], rtol=1e-13)
     np.testing.assert_allclose(np.asarray(jtj_f), np.asarray(jtj), rtol=1e-13)
     np.testing.assert_allclose(np.asarray(jtr_f), np.asarray(jtr), rtol=1e-13, atol=1e-15)
 
