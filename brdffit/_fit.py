@@ -693,6 +693,9 @@ def _param_dict(cls: type, values, what: str) -> dict[str, Any]:
 
 def _channel_value(p: Param, value, c: int, model: str) -> np.ndarray | float:
     """A parameter value shaped for a C-channel fit (per-channel ones broadcast to (C,))."""
+    if type(value) is float and not (p.per_channel and c > 1):  # a plain scalar, as given
+        p.check(value, model)
+        return value
     v = np.asarray(value, dtype=float)
     p.check(v, model)
     if p.per_channel and c > 1:
@@ -803,7 +806,7 @@ def _prepare(
         slots.append(_Slot(p.name, p, k, size, channelled, p.per_channel))
         labels += [f"{p.name}[{ch}]" for ch in measurement.channels] if channelled else [p.name]
         k += size
-    n_valid = int(mask.sum())
+    n_valid = int(np.count_nonzero(mask))
     if n_valid <= k:
         raise ValueError(
             f"too few values to fit: {n_valid} valid values for {k} free parameters of "
@@ -888,10 +891,12 @@ def _covariance(H: np.ndarray, s2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     lead = H.shape[:-2]
     if p == 0:
         return np.zeros(lead + (0, 0)), np.zeros(lead + (0, 0)), np.zeros(lead + (0,), bool)
+    # np.maximum for np.clip, and no np.errstate: the same values with fewer numpy calls
+    # (measured, one 4×4 fit: 151 → ~100 µs; every single fit pays it)
     s2 = np.asarray(s2, dtype=float)[..., None, None]
-    dscale = np.sqrt(np.clip(np.diagonal(H, axis1=-2, axis2=-1), 0.0, None))
-    ok_col = dscale > 0
-    ds = np.where(ok_col, dscale, 1.0)
+    diag = np.diagonal(H, axis1=-2, axis2=-1)
+    ok_col = diag > 0
+    ds = np.sqrt(np.where(ok_col, diag, 1.0))
     outer = ds[..., :, None] * ds[..., None, :]
     evals, V = np.linalg.eigh(H / outer)
     good = evals > RCOND * np.maximum(evals.max(axis=-1, keepdims=True), 0.0)
@@ -899,17 +904,16 @@ def _covariance(H: np.ndarray, s2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     inv = np.einsum("...ik,...k,...jk->...ij", V, inv_e, V)
     cov = s2 * inv / outer
     # Parameters touched by a (near-)null direction are not determined by the data.
-    ident = ok_col & ~np.any((np.abs(V) > 1e-3) & ~good[..., None, :], axis=-1)
-    se = np.sqrt(np.clip(np.diagonal(cov, axis1=-2, axis2=-1), 0.0, None))
+    ident = ok_col & ~((np.abs(V) > 1e-3) & ~good[..., None, :]).any(axis=-1)
+    se = np.sqrt(np.maximum(np.diagonal(cov, axis1=-2, axis2=-1), 0.0))
     bad = ~ident
     cov = np.where(bad[..., :, None] | bad[..., None, :], np.inf, cov)
     se = np.where(ident, se, np.inf)
-    eye = np.eye(p, dtype=bool)
-    both = (ident & (se > 0))[..., :, None] & (ident & (se > 0))[..., None, :]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        corr = np.where(both, cov / (se[..., :, None] * se[..., None, :]),
-                        np.where(eye, 1.0, 0.0))
-    return cov, np.clip(corr, -1.0, 1.0), ident
+    known = ident & (se > 0)
+    both = known[..., :, None] & known[..., None, :]
+    denom = np.where(both, se[..., :, None] * se[..., None, :], 1.0)  # > 0 where used
+    corr = np.where(both, cov / denom, np.eye(p))
+    return cov, np.minimum(np.maximum(corr, -1.0), 1.0), ident
 
 
 def _lobe_sample_count(model: AbstractBRDF, d: _Data) -> Array:
@@ -925,22 +929,33 @@ def _lobe_sample_count(model: AbstractBRDF, d: _Data) -> Array:
     return jnp.where(jnp.isfinite(peak) & (peak > 0), jnp.sum(inside), -1)
 
 
+@functools.lru_cache(maxsize=256)
+def _bounds_of(cfg: _Config) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, tuple]:
+    """Per free parameter (P,): lower bound, upper bound, bounded above, AT_BOUND × the
+    range's span (0 where unbounded); and the unbounded slots' column slices."""
+    params = [s.param for s in cfg.slots for _ in range(s.size)]
+    lower = np.array([p.lower for p in params], dtype=float)
+    upper = np.array([p.upper for p in params], dtype=float)
+    bounded = np.array([p.bounded_above for p in params], dtype=bool)
+    tol = np.where(bounded, AT_BOUND * (upper - lower), 0.0)  # inf − lo: unused where False
+    open_ = tuple(slice(s.start, s.start + s.size) for s in cfg.slots
+                  if not s.param.bounded_above)
+    return lower, upper, bounded, tol, open_
+
+
 def _bound_flags(cfg: _Config, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(at lower bound, at upper bound), each (B, P), for the fitted x (B, P): within
     AT_BOUND of the range's span (unbounded above: of max(1, |x|) over the slot)."""
-    lo = np.zeros(x.shape, bool)
-    hi = np.zeros(x.shape, bool)
-    for s in cfg.slots:
-        p = s.param
-        v = x[:, s.start : s.start + s.size]
-        if p.bounded_above:
-            span = np.full((x.shape[0], 1), p.upper - p.lower)
-        else:
-            span = np.maximum(1.0, np.max(np.abs(v), axis=1, keepdims=True))
-        lo[:, s.start : s.start + s.size] = v - p.lower <= AT_BOUND * span
-        if p.bounded_above:
-            hi[:, s.start : s.start + s.size] = ~lo[:, s.start : s.start + s.size] & (
-                p.upper - v <= AT_BOUND * span)
+    lower, upper, bounded, tol, open_ = _bounds_of(cfg)
+    tol = np.broadcast_to(tol, x.shape)
+    if open_:
+        tol = tol.copy()
+        for seg in open_:
+            tol[:, seg] = AT_BOUND * np.maximum(1.0, np.max(np.abs(x[:, seg]), axis=1,
+                                                            keepdims=True))
+    lo = x - lower <= tol
+    with np.errstate(invalid="ignore"):  # inf − x where unbounded: masked by ``bounded``
+        hi = bounded & ~lo & (upper - x <= tol)
     return lo, hi
 
 
@@ -954,11 +969,10 @@ def _diagnose(prob: _Problem, x: np.ndarray, ident: np.ndarray, se: np.ndarray,
     once and text is built only for the fits they hold for (most have none; with the lists
     in :func:`_results_from`, 1 024 results measured 77–85 → 27 ms)."""
     b = x.shape[0]
-    params = [s.param for s in prob.cfg.slots for _ in range(s.size)]
     undetermined = ~ident
     ks_slot = next((s for s in prob.cfg.slots if s.name == "ks"), None)
     ks_on = (np.ones(b, bool) if ks_slot is None
-             else np.all(x[:, ks_slot.start : ks_slot.start + ks_slot.size] > 1e-6, axis=1))
+             else (x[:, ks_slot.start : ks_slot.start + ks_slot.size] > 1e-6).all(axis=1))
     narrow = ks_on & (lobe_samples >= 0) & (lobe_samples < LOBE_MIN_SAMPLES)
     eta_slot = next((s for s in prob.cfg.slots if s.name == "eta"), None)
     if eta_slot is not None:
@@ -968,9 +982,11 @@ def _diagnose(prob: _Problem, x: np.ndarray, ident: np.ndarray, se: np.ndarray,
         fresnel = (n_grazing < GRAZING_MIN) & ((rel > 0.5) | ~np.isfinite(rel))
     else:
         fresnel = np.zeros(b, bool)
-    any_note = (at_lo.any(axis=1) | at_hi.any(axis=1) | undetermined.any(axis=1) | narrow
-                | fresnel)
+    any_note = (at_lo | at_hi | undetermined).any(axis=1) | narrow | fresnel
     out: list[list[str]] = [[] for _ in range(b)]
+    if not any_note.any():
+        return out
+    params = [s.param for s in prob.cfg.slots for _ in range(s.size)]
     for i in np.flatnonzero(any_note):
         notes = out[i]
         for lbl, p, lo, hi in zip(prob.labels, params, at_lo[i], at_hi[i], strict=True):
@@ -1034,13 +1050,13 @@ def _results_from(prob: _Problem, out: dict, wall: float, masks, ys, sigmas, cos
     r = np.asarray(out["r"], dtype=float)
     f = np.asarray(out["f"], dtype=float)
     cost = np.asarray(out["cost"], dtype=float).reshape(b)
-    n = masks.reshape(b, -1).sum(axis=1)
+    n = np.count_nonzero(masks.reshape(b, -1), axis=1)
     p = cfg.n_free
     ss = 2.0 * cost
     dof = np.maximum(n - p, 1)
     s2 = np.ones(b) if prob.loss.noise_normalised else ss / dof
     cov, corr, ident = _covariance(np.asarray(out["H"], dtype=float).reshape(b, p, p), s2)
-    se = np.sqrt(np.clip(np.diagonal(cov, axis1=-2, axis2=-1), 0.0, None))
+    se = np.sqrt(np.maximum(np.diagonal(cov, axis1=-2, axis2=-1), 0.0))
     chi2 = None
     if sigmas is not None:
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -1058,8 +1074,8 @@ def _results_from(prob: _Problem, out: dict, wall: float, masks, ys, sigmas, cos
     lobe = np.asarray(out["lobe_samples"]).reshape(b)
     finite = np.all(np.isfinite(x), axis=1) & np.isfinite(cost)
     c_grazing = math.cos(math.radians(GRAZING_DEG))
-    grazing = ((cos_i < c_grazing) | (cos_o < c_grazing)) & masks.any(axis=2)
-    n_grazing = grazing.sum(axis=1)
+    fitted = masks[..., 0] if masks.shape[2] == 1 else masks.any(axis=2)
+    n_grazing = np.count_nonzero(((cos_i < c_grazing) | (cos_o < c_grazing)) & fitted, axis=1)
     residuals = np.where(masks, r, np.nan)[:, : prob.n_orig]
     # fixed parameters included; slots replaced below (arrays copied: results own theirs)
     base_params = {k: (v.copy() if isinstance(v, np.ndarray) else v)

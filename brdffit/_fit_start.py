@@ -325,7 +325,7 @@ def _grid_values(p: Param, k: int) -> np.ndarray:
 def _subsample_rows(mask: np.ndarray, n_sub: int) -> np.ndarray:
     """Rows of ``n_sub`` fitted samples, evenly strided over the valid ones. Chosen on the
     host from the mask (an in-program ``nonzero`` pass measured 38 ms at 1.46 M samples)."""
-    rows = np.flatnonzero(mask.any(axis=1))
+    rows = np.flatnonzero(mask[:, 0] if mask.shape[1] == 1 else mask.any(axis=1))
     if rows.size == 0:
         rows = np.zeros(1, dtype=np.int64)
     pos = np.floor(np.arange(n_sub) * ((rows.size - 1) / max(n_sub - 1, 1))).astype(np.int64)
