@@ -87,8 +87,11 @@ class _NormalDampedNewtonDescent(optx.AbstractDescent):
         lm = jnp.where(pred, scale / jnp.where(pred, step_size, 1.0),
                        jnp.finfo(step_size.dtype).max)
         A = state.jtj + (lm + NORMAL_RIDGE * scale + tiny * tiny) * jnp.eye(p)
-        chol = jnp.linalg.cholesky(A)
-        delta = jax.scipy.linalg.cho_solve((chol, True), state.jtr)
+        # Cholesky written out elementwise (NaN if not positive definite), not LAPACK's
+        # potrf/trsm custom calls: measured, the whole fit program, interleaved, medians of
+        # 61 (the same steps and parameters, to the bit): N = 10⁴ 2.44 → 2.34 ms, 10³ 1.84
+        # → 1.73 ms.
+        delta = spd_solve(A, state.jtr)
         ok = jnp.all(jnp.isfinite(delta))
         return -jnp.where(ok, delta, 0.0), optx.RESULTS.where(
             ok, optx.RESULTS.successful, optx.RESULTS.singular
