@@ -104,6 +104,7 @@ from ._fit_start import (
     _subsample_rows,
 )
 from ._geometry import Geometry, geometry, reflect, spherical_to_direction
+from ._host import aligned, aligned_copy, aligned_ones, aligned_where
 from ._losses import LOSSES, Loss, get_loss
 from ._measurement import Measurement
 from ._models import AbstractBRDF, make_model, model_class, suggest
@@ -779,11 +780,11 @@ def _prepare(
         measurement = _pad(measurement, int(pad_to))
     c = measurement.n_channels
     n = measurement.n_samples
-    mask = measurement.mask.copy()
+    mask = aligned_copy(measurement.mask)  # the fit's own (aligned: see _host)
     y = measurement.values
     if loss_obj.positive_data:
         mask &= y > 0
-    w = np.ones_like(y)
+    w = aligned_ones(y.shape)  # shared, read-only
     if weights is None and loss_obj.name == "ngan" and "solid_angle" in measurement.metadata:
         weights = measurement.metadata["solid_angle"]
     if weights is not None:
@@ -793,7 +794,7 @@ def _prepare(
             w = np.concatenate([w, np.ones((n - n_orig,) + w.shape[1:])])
         if w.shape[0] != n:
             raise ValueError(f"weights must have {n_orig} rows (one per sample), got {w.shape}")
-        w = np.broadcast_to(w, y.shape).copy()
+        w = aligned_copy(np.broadcast_to(w, y.shape))
         if np.any(~np.isfinite(w[mask])) or np.any(w[mask] < 0):
             raise ValueError("weights must be finite and ≥ 0")
     fixed_d = _param_dict(cls, fixed, "fixed")
@@ -854,14 +855,18 @@ def _prepare(
         n_total=n, n_grid_starts=max(n_grid, 0),
     )
     sigma = measurement.sigma
-    rows = _subsample_rows(mask, n_sub) if n_sub < n else None
-    cos_i = np.ascontiguousarray(measurement.wi[:, 2])  # a copy (a column of wi), made once
-    # Host (numpy) arrays: the compiled program's call transfers them, in C++ — no
-    # jax.device_put (measured, N = 10⁴, these 8 arrays: device_put 0.71 ms + call 0.27 ms
-    # against 0.41 ms for the call given numpy arrays).
+    all_valid = n_valid == mask.size  # the common case: no copies with 1.0 filled in
+    rows = aligned(_subsample_rows(mask, n_sub, all_valid)) if n_sub < n else None
+    cos_i = aligned_copy(measurement.wi[:, 2])  # a copy (a column of wi), made once
+    # Host (numpy) arrays, aligned so that the compiled programs read them in place (no
+    # copy per call, see _host) — no jax.device_put (measured, N = 10⁴, these 8 arrays:
+    # device_put 0.71 ms + call 0.27 ms against 0.41 ms for the call given numpy arrays,
+    # before they were aligned).
     wi, wo, y_d, sigma_d, cos_i_d, w_d, mask_d, rows_d = (
-        measurement.wi, measurement.wo, np.where(mask, y, 1.0),
-        np.where(mask, sigma, 1.0) if sigma is not None else np.ones_like(y),
+        aligned(measurement.wi), aligned(measurement.wo),
+        aligned(y) if all_valid else aligned_where(mask, y, 1.0),
+        aligned_ones(y.shape) if sigma is None
+        else aligned(sigma) if all_valid else aligned_where(mask, sigma, 1.0),
         cos_i, w, mask, rows)
     # Deferred: the fit program computes it (one compiled program less; small data only).
     if defer_geometry is None:

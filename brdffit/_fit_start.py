@@ -322,11 +322,16 @@ def _grid_values(p: Param, k: int) -> np.ndarray:
     return p.lower + base * np.logspace(*UNBOUNDED_DECADES, k)
 
 
-def _subsample_rows(mask: np.ndarray, n_sub: int) -> np.ndarray:
+def _subsample_rows(mask: np.ndarray, n_sub: int, all_valid: bool = False) -> np.ndarray:
     """Rows of ``n_sub`` fitted samples, evenly strided over the valid ones. Chosen on the
-    host from the mask (an in-program ``nonzero`` pass measured 38 ms at 1.46 M samples)."""
-    rows = np.flatnonzero(mask[:, 0] if mask.shape[1] == 1 else mask.any(axis=1))
-    if rows.size == 0:
-        rows = np.zeros(1, dtype=np.int64)
-    pos = np.floor(np.arange(n_sub) * ((rows.size - 1) / max(n_sub - 1, 1))).astype(np.int64)
-    return rows[pos].astype(np.int32)
+    host from the mask (an in-program ``nonzero`` pass measured 38 ms at 1.46 M samples);
+    ``all_valid``: every value of ``mask`` is True (the rows are then the positions)."""
+    n_rows = mask.shape[0]
+    rows = None
+    if not all_valid:
+        rows = np.flatnonzero(mask[:, 0] if mask.shape[1] == 1 else mask.any(axis=1))
+        if rows.size == 0:
+            rows = np.zeros(1, dtype=np.int64)
+        n_rows = rows.size
+    pos = np.floor(np.arange(n_sub) * ((n_rows - 1) / max(n_sub - 1, 1))).astype(np.int64)
+    return (pos if rows is None else rows[pos]).astype(np.int32)

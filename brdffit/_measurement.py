@@ -17,6 +17,7 @@ from ._geometry import (
     spherical_to_direction,
     to_half_diff_np,
 )
+from ._host import aligned_copy, aligned_full
 
 UNIT_TOL = 1e-6  # |‖ω‖ − 1| allowed for a direction (files store rounded angles/vectors)
 HORIZON_TOL = 1e-9  # ω_z ≥ −this counts as the upper hemisphere
@@ -57,23 +58,24 @@ class Measurement:
 
     def __post_init__(self):
         source = self.metadata.get("source")
-        self.wi = np.array(self.wi, dtype=np.float64, copy=True)
-        self.wo = np.array(self.wo, dtype=np.float64, copy=True)
-        values = np.array(self.values, dtype=np.float64, copy=True)
+        # Own copies, aligned so that fits read them in place (see _host)
+        self.wi = aligned_copy(self.wi, dtype=np.float64)
+        self.wo = aligned_copy(self.wo, dtype=np.float64)
+        values = aligned_copy(self.values, dtype=np.float64)
         if values.ndim == 1:
             values = values[:, None]
         self.values = values
         self.channels = tuple(str(c) for c in self.channels)
         if self.sigma is not None:
-            s = np.array(self.sigma, dtype=np.float64, copy=True)
+            s = aligned_copy(self.sigma, dtype=np.float64)
             self.sigma = s[:, None] if s.ndim == 1 else s
         if self.mask is None:
-            self.mask = np.ones(self.values.shape, dtype=bool)
+            self.mask = aligned_full(self.values.shape, True, dtype=bool)
         else:
             mk = np.array(self.mask, dtype=bool, copy=True)
             mk = mk[:, None] if mk.ndim == 1 else mk
             try:
-                self.mask = np.broadcast_to(mk, values.shape).copy()
+                self.mask = aligned_copy(np.broadcast_to(mk, values.shape))
             except ValueError:
                 src = f"{source}: " if source else ""
                 raise ValueError(
