@@ -13,6 +13,9 @@ they pick, relative to the best of the four):
 and, with ``--exhaustive`` (files only, slower), what the four starts miss: ``missed``, the
 best of the four against the best of *every* grid point solved as a start.
 
+With ``--start-rtol X`` (~8 minutes), the default fit against one whose start solves stop
+at START_RTOL = X (the change of final cost and parameters, the steps) on the whole corpus.
+
 With ``--subsample`` (simulated sessions only: the real files have ≤ 4 096 samples and find
 their starts on all of them), whether the start subsample's size matters: each session is
 fitted with the default subsample (N/8 values, 1 024–4 096) and with 4 096 values
@@ -144,9 +147,44 @@ def subsample_check() -> int:
     return 0
 
 
+def start_rtol_check(alt: float) -> int:
+    """The default fit against one whose start solves stop at START_RTOL = ``alt``, on the
+    whole corpus: the relative change of the final cost and parameters, and the steps."""
+    worst_cost = worst_par = 0.0
+    rows = 0
+    default = F.START_RTOL
+    for name, meas, model in corpus():
+        res = {}
+        for tol in (default, alt):
+            F.START_RTOL = tol
+            F._SINGLE.clear()  # the start tolerance is read when a program is traced
+            try:
+                res[tol] = brdffit.fit(meas, model)
+            finally:
+                F.START_RTOL = default
+                F._SINGLE.clear()
+        a, b = res[default], res[alt]
+        d_cost = (b.cost - a.cost) / abs(a.cost)
+        d_par = max(float(np.max(np.abs(np.asarray(b.params[k]) - np.asarray(a.params[k]))
+                                 / np.maximum(np.abs(np.asarray(a.params[k])), 1e-300)))
+                    for k in a.params)
+        worst_cost, worst_par = max(worst_cost, abs(d_cost)), max(worst_par, d_par)
+        rows += 1
+        print(json.dumps({"case": name, "model": model, "N": int(meas.n_samples),
+                          "d_cost": d_cost, "d_params": d_par,
+                          "converged": [a.converged, b.converged],
+                          "steps": [a.n_steps, a.n_steps_start],
+                          f"steps_{alt:g}": [b.n_steps, b.n_steps_start]}), flush=True)
+    print(f"{rows} cases; START_RTOL {alt:g} against {default:g}: worst |Δcost|/cost "
+          f"{worst_cost:.3g}, worst parameter change {worst_par:.3g} (relative)")
+    return 0
+
+
 def main() -> int:
     if "--subsample" in sys.argv[1:]:
         return subsample_check()
+    if "--start-rtol" in sys.argv[1:]:
+        return start_rtol_check(float(sys.argv[sys.argv.index("--start-rtol") + 1]))
     exhaustive = "--exhaustive" in sys.argv[1:]
     rows = []
     for name, meas, model in corpus(files_only=exhaustive):

@@ -121,7 +121,13 @@ ATOL = 1e-8  # absolute tolerance of the same test: the unconstrained parameters
 # fits of 10³ samples: 9.1 → 8.3 steps, parameters changed by ≤ 2e-10 (relative)
 MAX_STEPS = 256  # solver steps per solve (rejected steps included)
 REUSE_MIN_SLOPE = 1e-6  # |dx/du| below this (relative): recompute the final Jacobian
-START_RTOL = 1e-5  # tolerance of the start solves on a subsample (see _program_body)
+# Tolerance of the start solves on a subsample (see _solves_body). 1e-3, not 1e-5: on
+# benchmarks/start_stage.py's corpus (48 fits: 40 simulated sessions of 8 000–12 000 samples
+# whose starts run on a subsample, 8 real and synthetic files whose starts run on all
+# samples) the same optimum to |Δcost|/cost ≤ 1.4e-15 and parameters within 2.2e-9
+# (relative), the starts' steps fewer (N = 10⁴: 23 → 20; whole program 3.92 → 3.70 ms).
+# ``python benchmarks/start_stage.py --start-rtol 1e-5`` repeats the comparison (~8 min).
+START_RTOL = 1e-3
 START_ATOL = 1e-8
 SUBSAMPLE = 4096  # up to this many values, the starts are found on all of them
 # Larger data find their starts on a strided subsample of n / START_FRACTION values, at
@@ -297,12 +303,31 @@ def _finish(cfg: _Config, base: AbstractBRDF, d: _Data, u_f, ok_f, H_u, res_f, s
         H = _h_direct(cfg, base, d, x)
     else:
         H = jnp.zeros((0, 0))
-    return extra | {
+    out = extra | {
         "u": u_f, "x": x, "result": res_f, "steps": steps_f, "steps_start": steps_start,
         "steps_starts_all": steps_all,  # every start's steps (diagnostics: benchmarks' floor)
         "f": f, "r": r, "H": H, "cost": 0.5 * jnp.sum(r * r),
-        "lobe_samples": _lobe_sample_count(model, d),
+        "n_fitted": jnp.sum(d.mask), "lobe_samples": _lobe_sample_count(model, d),
     }
+    return out | _statistics(cfg, out) if direct else out
+
+
+def _statistics(cfg: _Config, out: dict) -> dict:
+    """The fitted parameters' covariance, correlation, identifiable flags, standard errors
+    and bound flags from the program's outputs ``out`` (H, cost, number of fitted values,
+    x; leading batch axes allowed): :func:`_covariance` with s² = 1 for a noise-normalised
+    loss, else Σr²/(n − P), and :func:`_bound_flags`. Computed in the program, next to H:
+    as numpy on the host they were ~70 calls per fit, measured 0.5–0.7 ms of a 10⁴-sample
+    fit's 1.2–1.4 ms of Python after its program had run (cold caches)."""
+    p = cfg.n_free
+    if LOSSES[cfg.loss].noise_normalised:
+        s2 = jnp.ones_like(out["cost"])
+    else:
+        s2 = 2.0 * out["cost"] / jnp.maximum(out["n_fitted"] - p, 1)
+    cov, corr, ident, se = _covariance(out["H"], s2)
+    at_lo, at_hi = _bound_flags(cfg, out["x"])
+    return {"cov": cov, "corr": corr, "ident": ident, "se": se, "at_lo": at_lo,
+            "at_hi": at_hi}
 
 
 def _with_geometry(d: _Data, wi, wo) -> _Data:
@@ -330,7 +355,9 @@ def _single_whole(cfg: _Config, base, d: _Data, grid_u, extra_u, wi, wo, sub_row
 class _SinglePrograms:
     """A single fit's compiled programs, as functions of the flat array leaves of
     (model, data, grid, given starts, wi, wo, subsample rows): ``treedef`` and ``static``
-    (the non-array parts) are fixed per instance, one per distinct problem structure.
+    (the non-array parts; None when every leaf is an array, as for brdffit's models: no
+    ``eqx.partition`` per fit, ~0.2 ms of Python at N = 10⁴ after a program run) are fixed
+    per instance, one per distinct problem structure.
 
     ``whole`` (:func:`_single_whole`) is the fit as one program, what a fit runs without a
     cache dir: one call, the data transferred and a deferred geometry computed once.
@@ -364,7 +391,8 @@ class _SinglePrograms:
         return key
 
     def _args(self, xs):
-        return eqx.combine(jax.tree_util.tree_unflatten(self.treedef, xs), self.static)
+        tree = jax.tree_util.tree_unflatten(self.treedef, xs)
+        return tree if self.static is None else eqx.combine(tree, self.static)
 
     def flat_starts(self, *xs):
         return _single_starts(self.cfg, *self._args(xs))
@@ -410,9 +438,12 @@ def _run_program(prob: "_Problem") -> dict:
     key), or on any failure, the programs are traced as usual.
     """
     cfg, grid_u, extra_u = prob.cfg, prob.grid_u, prob.extra_u
-    dyn, static = eqx.partition((prob.base, prob.data, grid_u, extra_u, prob.wi, prob.wo,
-                                 prob.sub_rows), eqx.is_array)
-    leaves, treedef = jax.tree_util.tree_flatten(dyn)
+    tree = (prob.base, prob.data, grid_u, extra_u, prob.wi, prob.wo, prob.sub_rows)
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    static = None  # every leaf an array (brdffit's models): nothing to partition out
+    if not all(eqx.is_array(a) for a in leaves):
+        dyn, static = eqx.partition(tree, eqx.is_array)
+        leaves, treedef = jax.tree_util.tree_flatten(dyn)
     progs = _single_programs(cfg, static, treedef)
 
     def traced() -> dict:
@@ -585,7 +616,7 @@ def _program_many(cfg: _Config, base, shared, batched, grid_u, extra_u, chunk: i
             return jnp.where(usable[:, None, None], out["H"], h_d)
 
         out["H"] = jax.lax.cond(jnp.all(usable), lambda: out["H"], fill)
-        return out
+        return out | _statistics(cfg, out)  # of the final H
 
     sols = (u.reshape(b, n_st, p), res.reshape(b, n_st), steps.reshape(b, n_st),
             jtj.reshape(b, n_st, p, p))
@@ -885,40 +916,37 @@ def _prepare(
 
 
 # --- turning the program's output into a FitResult ----------------------------------------
-def _covariance(H: np.ndarray, s2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _covariance(H: Array, s2: Array) -> tuple[Array, Array, Array, Array]:
     """Cov = s² (JᵀJ)⁻¹ via a column-scaled eigendecomposition; undetermined → inf.
 
     ``H`` (..., P, P) and ``s2`` (...) may carry leading batch axes (one per fit).
-    Returns (covariance, correlation, identifiable mask).
+    Returns (covariance, correlation, identifiable mask, standard errors).
     """
-    H = np.asarray(H, dtype=float)
     p = H.shape[-1]
     lead = H.shape[:-2]
     if p == 0:
-        return np.zeros(lead + (0, 0)), np.zeros(lead + (0, 0)), np.zeros(lead + (0,), bool)
-    # np.maximum for np.clip, and no np.errstate: the same values with fewer numpy calls
-    # (measured, one 4×4 fit: 151 → ~100 µs; every single fit pays it)
-    s2 = np.asarray(s2, dtype=float)[..., None, None]
-    diag = np.diagonal(H, axis1=-2, axis2=-1)
+        z = jnp.zeros(lead + (0, 0))
+        return z, z, jnp.zeros(lead + (0,), bool), jnp.zeros(lead + (0,))
+    diag = jnp.diagonal(H, axis1=-2, axis2=-1)
     ok_col = diag > 0
-    ds = np.sqrt(np.where(ok_col, diag, 1.0))
+    ds = jnp.sqrt(jnp.where(ok_col, diag, 1.0))
     outer = ds[..., :, None] * ds[..., None, :]
-    evals, V = np.linalg.eigh(H / outer)
-    good = evals > RCOND * np.maximum(evals.max(axis=-1, keepdims=True), 0.0)
-    inv_e = np.divide(1.0, evals, out=np.zeros_like(evals), where=good)
-    inv = np.einsum("...ik,...k,...jk->...ij", V, inv_e, V)
-    cov = s2 * inv / outer
+    evals, V = jnp.linalg.eigh(H / outer)  # a non-finite H gives NaNs, not an exception
+    good = evals > RCOND * jnp.maximum(jnp.max(evals, axis=-1, keepdims=True), 0.0)
+    inv_e = jnp.where(good, 1.0 / jnp.where(good, evals, 1.0), 0.0)
+    inv = jnp.einsum("...ik,...k,...jk->...ij", V, inv_e, V)
+    cov = s2[..., None, None] * inv / outer
     # Parameters touched by a (near-)null direction are not determined by the data.
-    ident = ok_col & ~((np.abs(V) > 1e-3) & ~good[..., None, :]).any(axis=-1)
-    se = np.sqrt(np.maximum(np.diagonal(cov, axis1=-2, axis2=-1), 0.0))
+    ident = ok_col & ~jnp.any((jnp.abs(V) > 1e-3) & ~good[..., None, :], axis=-1)
+    se = jnp.sqrt(jnp.maximum(jnp.diagonal(cov, axis1=-2, axis2=-1), 0.0))
     bad = ~ident
-    cov = np.where(bad[..., :, None] | bad[..., None, :], np.inf, cov)
-    se = np.where(ident, se, np.inf)
+    cov = jnp.where(bad[..., :, None] | bad[..., None, :], jnp.inf, cov)
+    se = jnp.where(ident, se, jnp.inf)
     known = ident & (se > 0)
     both = known[..., :, None] & known[..., None, :]
-    denom = np.where(both, se[..., :, None] * se[..., None, :], 1.0)  # > 0 where used
-    corr = np.where(both, cov / denom, np.eye(p))
-    return cov, np.minimum(np.maximum(corr, -1.0), 1.0), ident
+    denom = jnp.where(both, se[..., :, None] * se[..., None, :], 1.0)  # > 0 where used
+    corr = jnp.clip(jnp.where(both, cov / denom, jnp.eye(p)), -1.0, 1.0)
+    return cov, corr, ident, se
 
 
 def _lobe_sample_count(model: AbstractBRDF, d: _Data) -> Array:
@@ -934,34 +962,24 @@ def _lobe_sample_count(model: AbstractBRDF, d: _Data) -> Array:
     return jnp.where(jnp.isfinite(peak) & (peak > 0), jnp.sum(inside), -1)
 
 
-@functools.lru_cache(maxsize=256)
-def _bounds_of(cfg: _Config) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, tuple]:
-    """Per free parameter (P,): lower bound, upper bound, bounded above, AT_BOUND × the
-    range's span (0 where unbounded); and the unbounded slots' column slices."""
-    params = [s.param for s in cfg.slots for _ in range(s.size)]
-    lower = np.array([p.lower for p in params], dtype=float)
-    upper = np.array([p.upper for p in params], dtype=float)
-    bounded = np.array([p.bounded_above for p in params], dtype=bool)
-    tol = np.where(bounded, AT_BOUND * (upper - lower), 0.0)  # inf − lo: unused where False
-    open_ = tuple(slice(s.start, s.start + s.size) for s in cfg.slots
-                  if not s.param.bounded_above)
-    return lower, upper, bounded, tol, open_
-
-
-def _bound_flags(cfg: _Config, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(at lower bound, at upper bound), each (B, P), for the fitted x (B, P): within
+def _bound_flags(cfg: _Config, x: Array) -> tuple[Array, Array]:
+    """(at lower bound, at upper bound), each (..., P), for the fitted x (..., P): within
     AT_BOUND of the range's span (unbounded above: of max(1, |x|) over the slot)."""
-    lower, upper, bounded, tol, open_ = _bounds_of(cfg)
-    tol = np.broadcast_to(tol, x.shape)
-    if open_:
-        tol = tol.copy()
-        for seg in open_:
-            tol[:, seg] = AT_BOUND * np.maximum(1.0, np.max(np.abs(x[:, seg]), axis=1,
-                                                            keepdims=True))
-    lo = x - lower <= tol
-    with np.errstate(invalid="ignore"):  # inf − x where unbounded: masked by ``bounded``
-        hi = bounded & ~lo & (upper - x <= tol)
-    return lo, hi
+    lo = []
+    hi = []
+    for s in cfg.slots:
+        p = s.param
+        v = x[..., s.start : s.start + s.size]
+        if p.bounded_above:
+            tol = AT_BOUND * (p.upper - p.lower)
+        else:
+            tol = AT_BOUND * jnp.maximum(1.0, jnp.max(jnp.abs(v), axis=-1, keepdims=True))
+        at_lo = v - p.lower <= tol
+        lo.append(at_lo)
+        hi.append(~at_lo & (p.upper - v <= tol) if p.bounded_above else jnp.zeros_like(at_lo))
+    if not lo:
+        return jnp.zeros(x.shape, bool), jnp.zeros(x.shape, bool)
+    return jnp.concatenate(lo, axis=-1), jnp.concatenate(hi, axis=-1)
 
 
 def _diagnose(prob: _Problem, x: np.ndarray, ident: np.ndarray, se: np.ndarray,
@@ -1047,21 +1065,22 @@ def _results_from(prob: _Problem, out: dict, wall: float, masks, ys, sigmas, cos
                   cos_o) -> list[FitResult]:
     """FitResults of a batch of B fits of one configuration: ``out`` holds the program's
     outputs with a leading batch axis; ``masks``, ``ys``, ``sigmas`` (B, N, C), ``cos_i``,
-    ``cos_o`` (B, N) the items' data. Statistics and covariances are computed for the whole
-    batch at once; each result's model is built on first use (:class:`Deferred`)."""
+    ``cos_o`` (B, N) the items' data. The covariances, standard errors and bound flags come
+    from the program (:func:`_statistics`); the rest is computed for the whole batch at
+    once; each result's model is built on first use (:class:`Deferred`)."""
     cfg = prob.cfg
     b = masks.shape[0]
     x = np.asarray(out["x"], dtype=float).reshape(b, -1)
     r = np.asarray(out["r"], dtype=float)
     f = np.asarray(out["f"], dtype=float)
     cost = np.asarray(out["cost"], dtype=float).reshape(b)
-    n = np.count_nonzero(masks.reshape(b, -1), axis=1)
+    n = np.asarray(out["n_fitted"]).reshape(b)
     p = cfg.n_free
     ss = 2.0 * cost
     dof = np.maximum(n - p, 1)
-    s2 = np.ones(b) if prob.loss.noise_normalised else ss / dof
-    cov, corr, ident = _covariance(np.asarray(out["H"], dtype=float).reshape(b, p, p), s2)
-    se = np.sqrt(np.maximum(np.diagonal(cov, axis1=-2, axis2=-1), 0.0))
+    cov, corr = (np.asarray(out[k], dtype=float).reshape(b, p, p) for k in ("cov", "corr"))
+    ident = np.asarray(out["ident"]).reshape(b, p)
+    se = np.asarray(out["se"], dtype=float).reshape(b, p)
     chi2 = None
     if sigmas is not None:
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -1086,7 +1105,7 @@ def _results_from(prob: _Problem, out: dict, wall: float, masks, ys, sigmas, cos
     base_params = {k: (v.copy() if isinstance(v, np.ndarray) else v)
                    for k, v in (prob.base_params or prob.base.params()).items()}
     zero_se = {k: (np.zeros_like(v) if np.ndim(v) else 0.0) for k, v in base_params.items()}
-    at_lo, at_hi = _bound_flags(cfg, x)
+    at_lo, at_hi = (np.asarray(out[k]).reshape(b, p) for k in ("at_lo", "at_hi"))
     names = [s.name for s in cfg.slots]
     notes_all = _diagnose(prob, x, ident, se, lobe, n_grazing, at_lo, at_hi)
     # Per-item scalars as Python lists, read once (numpy scalar indexing inside the loop

@@ -87,3 +87,35 @@ def test_json_of_channels_and_non_finite_values():
         brdffit.FitResult.from_json('{"format": "other"}')
     with pytest.raises(ValueError, match="malformed"):
         brdffit.FitResult.from_json("{not json")
+
+
+def test_covariance_of_determined_and_undetermined_parameters():
+    import jax
+
+    from brdffit._fit import _covariance
+
+    cov_of = jax.jit(_covariance)
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(60, 3)) * [1.0, 1e3, 1e-2]  # columns on very different scales
+    H = A.T @ A
+    cov, corr, ident, se = (np.asarray(a) for a in cov_of(H, np.float64(2.5)))
+    ref = 2.5 * np.linalg.inv(H)
+    np.testing.assert_allclose(cov, ref, rtol=1e-10)
+    np.testing.assert_allclose(se, np.sqrt(np.diag(ref)), rtol=1e-10)
+    np.testing.assert_allclose(corr, ref / np.outer(se, se), rtol=1e-10, atol=1e-15)
+    assert ident.all()
+    # Two parameters that enter only through their sum, and one the data never touch, next
+    # to a determined one; and a batch of two fits (leading axis).
+    B = np.column_stack([A[:, 0], A[:, 1], A[:, 1], np.zeros(60)])
+    Hb = np.stack([B.T @ B, np.eye(4)])
+    cov, corr, ident, se = (np.asarray(a) for a in cov_of(Hb, np.array([1.0, 4.0])))
+    assert ident.tolist() == [[True, False, False, False], [True, True, True, True]]
+    assert np.isfinite(se[0, 0]) and np.all(np.isinf(se[0, 1:]))
+    assert np.all(np.isinf(cov[0, 1:, :])) and np.all(np.isinf(cov[0, :, 1:]))
+    np.testing.assert_array_equal(corr[0, 1:, 1:], np.eye(3))
+    np.testing.assert_allclose(cov[1], 4.0 * np.eye(4), rtol=1e-14)
+    # A non-finite JᵀJ (a failed fit) gives undetermined parameters, not an exception.
+    _, _, ident, se = (np.asarray(a) for a in cov_of(np.full((2, 2), np.nan), np.float64(1.0)))
+    assert not ident.any() and np.all(np.isinf(se))
+    cov, corr, ident, se = cov_of(np.zeros((0, 0)), np.float64(1.0))
+    assert cov.shape == (0, 0) and ident.shape == (0,)
