@@ -273,12 +273,13 @@ def _h_direct(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array) -> Array:
 
 def _finish(cfg: _Config, base: AbstractBRDF, d: _Data, u_f, ok_f, H_u, res_f, steps_f,
             steps_start, steps_all, direct: bool = True) -> dict:
-    """The program's outputs at the solution ``u_f``: values, residuals, JᵀJ w.r.t. the
-    physical parameters (from the solver's ``H_u`` where usable), cost, lobe samples.
+    """The program's outputs at the solution ``u_f``: values, residuals, cost, lobe
+    samples and the parameters' statistics (:func:`_with_statistics`) from JᵀJ w.r.t. the
+    physical parameters (from the solver's ``H_u`` where usable).
 
     ``direct=False`` (a batch deciding for a whole chunk, ``finish_chunk`` in
-    :func:`_program_many`): where
-    ``H_u`` is not usable, "H" is left as is and "h_usable" says so.
+    :func:`_program_many`): JᵀJ is returned as "H" instead of the statistics, and where
+    ``H_u`` is not usable it is left as is and "h_usable" says so.
     """
     loss = LOSSES[cfg.loss]
     x = _u_to_x(cfg, u_f)
@@ -304,12 +305,20 @@ def _finish(cfg: _Config, base: AbstractBRDF, d: _Data, u_f, ok_f, H_u, res_f, s
     else:
         H = jnp.zeros((0, 0))
     out = extra | {
-        "u": u_f, "x": x, "result": res_f, "steps": steps_f, "steps_start": steps_start,
+        "x": x, "result": res_f, "steps": steps_f, "steps_start": steps_start,
         "steps_starts_all": steps_all,  # every start's steps (diagnostics: benchmarks' floor)
         "f": f, "r": r, "H": H, "cost": 0.5 * jnp.sum(r * r),
         "n_fitted": jnp.sum(d.mask), "lobe_samples": _lobe_sample_count(model, d),
     }
-    return out | _statistics(cfg, out) if direct else out
+    out["finite"] = jnp.all(jnp.isfinite(x)) & jnp.isfinite(out["cost"])
+    return _with_statistics(cfg, out) if direct else out
+
+
+def _with_statistics(cfg: _Config, out: dict) -> dict:
+    """``out`` with :func:`_statistics` added and JᵀJ ("H") taken out (it is not a result)."""
+    out = out | _statistics(cfg, out)
+    del out["H"]
+    return out
 
 
 def _statistics(cfg: _Config, out: dict) -> dict:
@@ -616,7 +625,7 @@ def _program_many(cfg: _Config, base, shared, batched, grid_u, extra_u, chunk: i
             return jnp.where(usable[:, None, None], out["H"], h_d)
 
         out["H"] = jax.lax.cond(jnp.all(usable), lambda: out["H"], fill)
-        return out | _statistics(cfg, out)  # of the final H
+        return _with_statistics(cfg, out)  # of the final H
 
     sols = (u.reshape(b, n_st, p), res.reshape(b, n_st), steps.reshape(b, n_st),
             jtj.reshape(b, n_st, p, p))
@@ -1053,23 +1062,51 @@ def _fitted_model(base: AbstractBRDF, cfg: _Config, x: np.ndarray) -> AbstractBR
     ])
 
 
-def _result_from(prob: _Problem, out: dict, wall: float) -> FitResult:
-    """The FitResult of one fit (``out``: the program's host outputs)."""
+def _data_facts(prob: _Problem, masks, cos_i, cos_o) -> dict:
+    """What the results of B fits need from their data alone (``masks`` (B, N, C),
+    ``cos_i``, ``cos_o`` (B, N)) and from the problem: computed by a single fit while its
+    program runs (dispatched asynchronously), so off the critical path."""
+    c_grazing = math.cos(math.radians(GRAZING_DEG))
+    fitted = masks[..., 0] if masks.shape[2] == 1 else masks.any(axis=2)
+    # fixed parameters included; slots replaced per result (arrays copied: results own theirs)
+    base_params = {k: (v.copy() if isinstance(v, np.ndarray) else v)
+                   for k, v in (prob.base_params or prob.base.params()).items()}
+    return {
+        "n_grazing": np.count_nonzero(((cos_i < c_grazing) | (cos_o < c_grazing)) & fitted,
+                                      axis=1),
+        "base_params": base_params,
+        "zero_se": {k: (np.zeros_like(v) if np.ndim(v) else 0.0) for k, v in base_params.items()},
+    }
+
+
+def _single_facts(prob: _Problem) -> dict:
+    """:func:`_data_facts` of a single fit."""
+    return _data_facts(prob, prob.mask[None], prob.cos_i[None], prob.cos_o[None])
+
+
+def _result_from(prob: _Problem, out: dict, wall: float, facts: dict | None = None
+                 ) -> FitResult:
+    """The FitResult of one fit (``out``: the program's host outputs; ``facts``: its
+    :func:`_single_facts`, when already computed)."""
     batch = {k: np.asarray(v)[None] for k, v in out.items()}
     return _results_from(prob, batch, wall, prob.mask[None], prob.y[None],
                          None if prob.sigma is None else prob.sigma[None],
-                         prob.cos_i[None], prob.cos_o[None])[0]
+                         prob.cos_i[None], prob.cos_o[None],
+                         facts if facts is not None else _single_facts(prob))[0]
 
 
 def _results_from(prob: _Problem, out: dict, wall: float, masks, ys, sigmas, cos_i,
-                  cos_o) -> list[FitResult]:
+                  cos_o, facts: dict | None = None) -> list[FitResult]:
     """FitResults of a batch of B fits of one configuration: ``out`` holds the program's
     outputs with a leading batch axis; ``masks``, ``ys``, ``sigmas`` (B, N, C), ``cos_i``,
-    ``cos_o`` (B, N) the items' data. The covariances, standard errors and bound flags come
-    from the program (:func:`_statistics`); the rest is computed for the whole batch at
-    once; each result's model is built on first use (:class:`Deferred`)."""
+    ``cos_o`` (B, N) the items' data (``facts``: their :func:`_data_facts`, when already
+    computed). The covariances, standard errors and bound flags come from the program
+    (:func:`_statistics`); the rest is computed for the whole batch at once; each result's
+    model is built on first use (:class:`Deferred`)."""
     cfg = prob.cfg
     b = masks.shape[0]
+    if facts is None:
+        facts = _data_facts(prob, masks, cos_i, cos_o)
     x = np.asarray(out["x"], dtype=float).reshape(b, -1)
     r = np.asarray(out["r"], dtype=float)
     f = np.asarray(out["f"], dtype=float)
@@ -1096,15 +1133,10 @@ def _results_from(prob: _Problem, out: dict, wall: float, masks, ys, sigmas, cos
     steps = np.asarray(out["steps"]).reshape(b)
     steps_start = np.asarray(out["steps_start"]).reshape(b)
     lobe = np.asarray(out["lobe_samples"]).reshape(b)
-    finite = np.all(np.isfinite(x), axis=1) & np.isfinite(cost)
-    c_grazing = math.cos(math.radians(GRAZING_DEG))
-    fitted = masks[..., 0] if masks.shape[2] == 1 else masks.any(axis=2)
-    n_grazing = np.count_nonzero(((cos_i < c_grazing) | (cos_o < c_grazing)) & fitted, axis=1)
+    finite = np.asarray(out["finite"]).reshape(b)
+    n_grazing, base_params, zero_se = (facts[k] for k in ("n_grazing", "base_params",
+                                                          "zero_se"))
     residuals = np.where(masks, r, np.nan)[:, : prob.n_orig]
-    # fixed parameters included; slots replaced below (arrays copied: results own theirs)
-    base_params = {k: (v.copy() if isinstance(v, np.ndarray) else v)
-                   for k, v in (prob.base_params or prob.base.params()).items()}
-    zero_se = {k: (np.zeros_like(v) if np.ndim(v) else 0.0) for k, v in base_params.items()}
     at_lo, at_hi = (np.asarray(out[k]).reshape(b, p) for k in ("at_lo", "at_hi"))
     names = [s.name for s in cfg.slots]
     notes_all = _diagnose(prob, x, ident, se, lobe, n_grazing, at_lo, at_hi)
@@ -1303,9 +1335,10 @@ def fit(
         max_steps=max_steps, subsample=subsample, pad_to=pad_to,
         defer_geometry=None,
     )
-    out = _run_program(prob)
+    out = _run_program(prob)  # dispatched: it runs while the host gathers the data's facts
+    facts = _single_facts(prob)
     out = jax.tree_util.tree_map(np.asarray, out)
-    return _result_from(prob, out, time.perf_counter() - t0)
+    return _result_from(prob, out, time.perf_counter() - t0, facts)
 
 
 def _channel_slice(values, i):

@@ -13,24 +13,30 @@ Aliasing is safe here: the arrays are only ever arguments of a call whose result
 computed values (no program returns an input), read before the call returns.
 """
 
+import math
+
 import numpy as np
 
 XLA_ALIGN = 64  # bytes: xla::cpu's minimum alignment, below which jax copies a host buffer
+
+
+def _address(a: np.ndarray) -> int:
+    return a.__array_interface__["data"][0]  # (``a.ctypes.data`` costs µs: a ctypes object)
 
 
 def aligned_empty(shape, dtype=np.float64) -> np.ndarray:
     """An uninitialised C-contiguous array whose data start on an XLA_ALIGN boundary."""
     dtype = np.dtype(dtype)
     shape = (int(shape),) if np.isscalar(shape) else tuple(int(s) for s in shape)
-    nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    nbytes = math.prod(shape) * dtype.itemsize
     buf = np.empty(nbytes + XLA_ALIGN, dtype=np.uint8)
-    off = (-buf.ctypes.data) % XLA_ALIGN
+    off = -_address(buf) % XLA_ALIGN
     return buf[off : off + nbytes].view(dtype).reshape(shape)
 
 
 def is_aligned(a: np.ndarray) -> bool:
     """Whether jax can read ``a`` in place (C-contiguous, data on an XLA_ALIGN boundary)."""
-    return a.flags.c_contiguous and (a.size == 0 or a.ctypes.data % XLA_ALIGN == 0)
+    return a.flags.c_contiguous and (a.size == 0 or _address(a) % XLA_ALIGN == 0)
 
 
 def aligned(a, dtype=None) -> np.ndarray:
