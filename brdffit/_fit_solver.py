@@ -290,10 +290,12 @@ class _SolverOps(eqx.Module):
         return (u_new, state_new, *self.terminate(u, state_new, d))
 
 
-def _solve(cfg: _Config, base: AbstractBRDF, d: _Data, u0: Array, with_jtj: bool = False):
+def _solve(cfg: _Config, base: AbstractBRDF, d: _Data, u0: Array, with_jtj: bool = False,
+           with_cost: bool = False):
     """One least-squares solve from ``u0`` (P,): (u, result code, steps), and with
     ``with_jtj`` (LM only) JᵀJ of the residuals w.r.t. u at the returned point (the solver's
-    last accepted point, whose normal matrix the LM descent keeps).
+    last accepted point, whose normal matrix the LM descent keeps), with ``with_cost`` then
+    the cost ½‖r‖² there, as the solver evaluated it (inf when it took no step).
 
     The function handed to the solver is :func:`_solver_fn`: for LM the residual norm and
     the normal equations of each trial point from one evaluation (nothing per sample is kept
@@ -307,7 +309,8 @@ def _solve(cfg: _Config, base: AbstractBRDF, d: _Data, u0: Array, with_jtj: bool
     with 4 starts stepped side by side): tracing 0.93–1.10 → 0.55 s.
     """
     if cfg.n_free == 0:
-        return u0, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32)
+        out = u0, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32)
+        return out + ((jnp.array(jnp.inf, u0.dtype),) if with_cost else ())
     assert not with_jtj or cfg.solver == "lm"
     ops = _SolverOps(cfg, base, d.y.size)
     ok_code = _code(optx.RESULTS.successful)
@@ -328,9 +331,12 @@ def _solve(cfg: _Config, base: AbstractBRDF, d: _Data, u0: Array, with_jtj: bool
     u, steps, dyn, term, res = jax.lax.while_loop(running, body, c0)
     res = jnp.where((res == ok_code) & ~term, _code(optx.RESULTS.nonlinear_max_steps_reached),
                     res)
-    if with_jtj:
-        return u, res, steps, eqx.combine(dyn, static).descent_state.jtj
-    return u, res, steps
+    state = eqx.combine(dyn, static)
+    out = (u, res, steps) + ((state.descent_state.jtj,) if with_jtj else ())
+    if with_cost:  # the residuals (for LM their norm) at the last accepted point, u
+        cost = 0.5 * jnp.sum(state.f_info.residual ** 2)
+        out += (jnp.where(steps > 0, cost, jnp.inf),)
+    return out
 
 
 # --- many independent solves: a pool of vectorised lanes ------------------------------------
