@@ -59,7 +59,7 @@ OPEN_END = 1e-6
 
 FULL = {
     "sizes": [1_000, 10_000, 100_000, MERL_N],
-    "repeats": {1_000: 9, 10_000: 7, 100_000: 9, MERL_N: 3},
+    "repeats": {1_000: 25, 10_000: 25, 100_000: 9, MERL_N: 3},
     "scipy_repeats": {1_000: 7, 10_000: 5, 100_000: 3, MERL_N: 1},
     "rgb_n": MERL_N, "rgb_repeats": 2, "rgb_scipy_repeats": 1,
     "batch": (1024, 1_000), "batch_scipy": 64, "batch_repeats": 3, "batch_hard": 20,

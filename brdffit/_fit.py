@@ -1101,8 +1101,8 @@ def _single_facts(prob: _Problem) -> dict:
 
 def _result_from(prob: _Problem, out: dict, wall: float, facts: dict | None = None
                  ) -> FitResult:
-    """The FitResult of one fit (``out``: the program's host outputs; ``facts``: its
-    :func:`_single_facts`, when already computed)."""
+    """The FitResult of one fit (``out``: the program's outputs, numpy or jax arrays;
+    ``facts``: its :func:`_single_facts`, when already computed)."""
     batch = {k: np.asarray(v)[None] for k, v in out.items()}
     return _results_from(prob, batch, wall, prob.mask[None], prob.y[None],
                          None if prob.sigma is None else prob.sigma[None],
@@ -1130,9 +1130,10 @@ def _results_from(prob: _Problem, out: dict, wall: float, masks, ys, sigmas, cos
     p = cfg.n_free
     ss = 2.0 * cost
     dof = np.maximum(n - p, 1)
-    cov, corr = (np.asarray(out[k], dtype=float).reshape(b, p, p) for k in ("cov", "corr"))
+    # copies: the results own writable arrays (the program's outputs are read-only views)
+    cov, corr = (np.array(out[k], dtype=float).reshape(b, p, p) for k in ("cov", "corr"))
     ident = np.asarray(out["ident"]).reshape(b, p)
-    se = np.asarray(out["se"], dtype=float).reshape(b, p)
+    se = np.array(out["se"], dtype=float).reshape(b, p)
     chi2 = None
     if sigmas is not None:
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -1352,7 +1353,7 @@ def fit(
     )
     out = _run_program(prob)  # dispatched: it runs while the host gathers the data's facts
     facts = _single_facts(prob)
-    out = jax.tree_util.tree_map(np.asarray, out)
+    out = jax.block_until_ready(out)  # (made numpy arrays once, by _result_from)
     return _result_from(prob, out, time.perf_counter() - t0, facts)
 
 
