@@ -939,7 +939,7 @@ def _prepare(
     )
 
 
-# --- turning the program's output into a FitResult ----------------------------------------
+# --- the parameters' statistics (computed in the program) ---------------------------------
 def _covariance(H: Array, s2: Array) -> tuple[Array, Array, Array, Array]:
     """Cov = s² (JᵀJ)⁻¹ via a column-scaled eigendecomposition; undetermined → inf.
 
@@ -1006,6 +1006,7 @@ def _bound_flags(cfg: _Config, x: Array) -> tuple[Array, Array]:
     return jnp.concatenate(lo, axis=-1), jnp.concatenate(hi, axis=-1)
 
 
+# --- turning the program's output into a FitResult ----------------------------------------
 def _diagnose(prob: _Problem, x: np.ndarray, ident: np.ndarray, se: np.ndarray,
               lobe_samples: np.ndarray, n_grazing: np.ndarray, at_lo: np.ndarray,
               at_hi: np.ndarray) -> list[list[str]]:
