@@ -43,11 +43,7 @@ def aligned(a, dtype=None) -> np.ndarray:
     """``a`` as an aligned C-contiguous array of ``dtype``: ``a`` itself when it already is
     one, else an aligned copy."""
     a = np.asarray(a, dtype=dtype)
-    if is_aligned(a):
-        return a
-    out = aligned_empty(a.shape, a.dtype)
-    np.copyto(out, a)
-    return out
+    return a if is_aligned(a) else aligned_copy(a)
 
 
 def aligned_copy(a, dtype=None) -> np.ndarray:
