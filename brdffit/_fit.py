@@ -125,7 +125,8 @@ REUSE_MIN_SLOPE = 1e-6  # |dx/du| below this (relative): recompute the final Jac
 # benchmarks/start_stage.py's corpus (48 fits: 36 of 20 simulated sessions, 8 000–22 050
 # samples, whose starts run on a subsample; 12 of 6 real and synthetic files, 1 439–4 096
 # samples, whose starts run on all of them) the same optimum to |Δcost|/cost ≤ 1.4e-15
-# and parameters within 2.2e-9 (relative), the starts' steps fewer (N = 10⁴: 23 → 20; whole program 3.92 → 3.70 ms).
+# and parameters within 2.2e-9 (relative), the starts' steps fewer (N = 10⁴: 23 → 20;
+# whole program 3.92 → 3.70 ms).
 # ``python benchmarks/start_stage.py --start-rtol 1e-5`` repeats the comparison (~8 min).
 START_RTOL = 1e-3
 START_ATOL = 1e-8
