@@ -121,14 +121,16 @@ ATOL = 1e-8  # absolute tolerance of the same test: the unconstrained parameters
 # fits of 10³ samples: 9.1 → 8.3 steps, parameters changed by ≤ 2e-10 (relative)
 MAX_STEPS = 256  # solver steps per solve (rejected steps included)
 REUSE_MIN_SLOPE = 1e-6  # |dx/du| below this (relative): recompute the final Jacobian
-# Tolerance of the start solves on a subsample (see _solves_body). 1e-3, not 1e-5: on
-# benchmarks/start_stage.py's corpus (48 fits: 36 of 20 simulated sessions, 8 000–22 050
-# samples, whose starts run on a subsample; 12 of 6 real and synthetic files, 1 439–4 096
-# samples, whose starts run on all of them) the same optimum to |Δcost|/cost ≤ 1.4e-15
-# and parameters within 2.2e-9 (relative), the starts' steps fewer (N = 10⁴: 23 → 20;
-# whole program 3.92 → 3.70 ms).
-# ``python benchmarks/start_stage.py --start-rtol 1e-5`` repeats the comparison (~8 min).
-START_RTOL = 1e-3
+# Tolerance of the start solves on a subsample (see _solves_body). 3e-2, not 1e-3 (nor
+# 1e-5 before it): on benchmarks/start_stage.py's corpus (48 fits: 36 of 20 simulated
+# sessions, 8 000–22 050 samples, whose starts run on a subsample; 12 of 6 real and
+# synthetic files, 1 439–4 096 samples, whose starts run on all of them, where START_RTOL
+# does not apply) the same optimum to |Δcost|/cost ≤ 8.8e-15 and parameters within 1.6e-8
+# (relative; 1e-5 → 1e-3: 1.4e-15, 2.2e-9), the best starts' steps 260 → 239 in all, the
+# full-data steps 228 → 229. N = 10⁴: every start's steps 20 → 16 (1e-2: 18), whole program
+# 2.63 → 2.45 ms (1e-2: 2.61; one process, interleaved, medians of 81).
+# ``python benchmarks/start_stage.py --start-rtol 1e-3`` repeats the comparison (~8 min).
+START_RTOL = 3e-2
 START_ATOL = 1e-8
 SUBSAMPLE = 4096  # up to this many values, the starts are found on all of them
 # Larger data find their starts on a strided subsample of n / START_FRACTION values, at

@@ -16,6 +16,7 @@ from collections.abc import Callable
 from typing import ClassVar
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike
@@ -25,7 +26,16 @@ from .._geometry import EPS_COS, Geometry, geometry
 
 
 def as_param(x: ArrayLike) -> Array:
-    """Field converter: parameters are float arrays (float64 when x64 is on)."""
+    """Field converter: parameters are float arrays (float64 when x64 is on).
+
+    Host values (Python numbers, numpy arrays) are handed to ``jax.device_put``: in jax 0.10,
+    ``jnp.asarray`` of a host value compiles a small program (a dtype conversion for a
+    number, a staging copy for a numpy array) the first time per shape and dtype — measured
+    35 ms of a cold ``brdffit fit``, which builds its model from Python floats."""
+    if isinstance(x, (bool, int, float)):
+        return jax.device_put(np.asarray(x, dtype=jax.dtypes.canonicalize_dtype(float)))
+    if isinstance(x, (np.ndarray, np.generic)):
+        return jax.device_put(x)
     return jnp.asarray(x, dtype=float) if not hasattr(x, "dtype") else jnp.asarray(x)
 
 
