@@ -258,24 +258,23 @@ def _best_start(cfg: _Config, base: AbstractBRDF, sub: _Data, u0, u_s, solved_co
     start): (u, its index, whether its solve was finite).
 
     ``solved_cost`` (S,): each solve's cost at its point as the solver evaluated it
-    (:func:`_solve` ``with_cost``); the costs are then evaluated here only when one is not
-    usable (a NaN solve, no step taken). Measured, N = 10⁴ (starts on 1 250 samples): one
-    pass over the 4 starts' data less, ~50–90 µs of a 3–4 ms fit."""
+    (:func:`_solve` ``with_cost``), used instead of evaluating the costs here: one pass
+    over the starts' data less (measured, N = 10⁴, starts on 1 250 samples: ~50–90 µs of a
+    3–4 ms fit). A solve that ended in NaN then counts as infinitely costly (the first
+    start, the best grid point or the first given start, is taken when every solve did),
+    where its start's cost was evaluated before: that evaluation, a second copy of the
+    model in the program, cost ~0.15 s of compiling the CLI's solves' program (1.35 →
+    1.16 s, medians of 6). With ``max_steps`` 0 (no solver step, so no solver costs) the
+    costs are evaluated here."""
     ok_s = jnp.all(jnp.isfinite(u_s), axis=1)
     u_s = jnp.where(ok_s[:, None], u_s, u0)  # never hand on a NaN: fall back to the start
     if u_s.shape[0] == 1:  # one start: nothing to compare (fit_many's default)
         return u_s[0], jnp.array(0), ok_s[0]
-
-    def evaluated():
-        return jax.vmap(lambda u: _cost(LOSSES[cfg.loss], _model_from_u(cfg, base, u), sub))(
-            u_s)
-
-    if solved_cost is None:
-        cost_s = evaluated()
+    if solved_cost is None or cfg.max_steps == 0 or cfg.n_free == 0:
+        cost_s = jax.vmap(
+            lambda u: _cost(LOSSES[cfg.loss], _model_from_u(cfg, base, u), sub))(u_s)
     else:
-        usable = ok_s & jnp.isfinite(solved_cost)
-        cost_s = jax.lax.cond(jnp.all(usable), lambda: solved_cost,
-                              lambda: jnp.where(usable, solved_cost, evaluated()))
+        cost_s = jnp.where(ok_s, solved_cost, jnp.inf)
     cost_s = jnp.where(jnp.isfinite(cost_s), cost_s, jnp.inf)
     # The first start whose cost ties the lowest within rounding (starts that reach the same
     # optimum): the pick does not then depend on the last bits of vectorised arithmetic.

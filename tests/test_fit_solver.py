@@ -277,3 +277,30 @@ def test_no_closed_form_tangents_for_a_lobe_model_with_its_own_evaluate():
     for t, t1 in zip(T, T1, strict=True):
         np.testing.assert_allclose(np.asarray(t), 2.0 * np.asarray(t1), rtol=1e-12,
                                    atol=1e-13 * float(jnp.max(jnp.abs(t1))))
+
+
+def test_best_start_by_the_solves_costs():
+    # The best start is picked by the costs the solves evaluated; a solve that ended in NaN
+    # counts as infinitely costly (its start is handed on, never the NaN), every NaN: the
+    # first start; with max_steps 0 (no solver costs) the costs are evaluated.
+    prob = _problem(1, "relative")
+    cfg, base, d = prob.cfg, prob.base, F._with_geometry(prob.data, prob.wi, prob.wo)
+    u0 = jnp.asarray(np.linspace(0.5, -0.5, 3 * cfg.n_free).reshape(3, cfg.n_free))
+    u_s = u0 + 0.1
+    nan_row = jnp.full((cfg.n_free,), jnp.nan)
+
+    def best(u_s, cost, c=cfg):
+        u, i, ok = jax.jit(lambda a, b: F._best_start(c, base, d, u0, a, b))(u_s, cost)
+        return np.asarray(u), int(i), bool(ok)
+
+    u, i, ok = best(u_s, jnp.array([3.0, 1.0, 2.0]))
+    assert i == 1 and ok and np.array_equal(u, np.asarray(u_s[1]))
+    u, i, ok = best(u_s.at[1].set(nan_row), jnp.array([3.0, jnp.nan, 2.0]))
+    assert i == 2 and ok
+    u, i, ok = best(jnp.stack([nan_row] * 3), jnp.full(3, jnp.nan))
+    assert i == 0 and not ok and np.array_equal(u, np.asarray(u0[0]))  # the start, not NaN
+    # max_steps 0: the costs of u_s evaluated here (the solves' costs are ignored)
+    costs = [float(F._cost(F.LOSSES[cfg.loss], F._model_from_u(cfg, base, v), d))
+             for v in u_s]
+    u, i, ok = best(u_s, jnp.full(3, jnp.inf), dataclasses.replace(cfg, max_steps=0))
+    assert int(np.argmin(costs)) == 2 and i == 2 and ok  # (the all-inf pick would be 0)
