@@ -172,17 +172,17 @@ FAILURE_HINTS = (
 
 # --- the compiled program ------------------------------------------------------------------
 def _program_body(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u, extra_u, columns=None,
-                  sub_rows=None):
+                  sub_rows=None, host_fallback: bool = False):
     """Starts → batch of solves on the subsample → refinement on all data → final Jacobian
     (:func:`_starts_body`, then :func:`_solves_body`).
 
     ``columns``: the start grid's model columns (:func:`_grid_columns`), when a batch
     sharing one geometry has computed them once for all items (no subsampling then).
     ``sub_rows``: the start-finding subsample's rows (:func:`_subsample_rows`), required
-    when ``cfg.n_sub < cfg.n_total``.
+    when ``cfg.n_sub < cfg.n_total``. ``host_fallback``: see :func:`_finish`.
     """
     u0 = _starts_body(cfg, base, d, grid_u, extra_u, sub_rows, columns)
-    return _solves_body(cfg, base, d, u0, sub_rows)
+    return _solves_body(cfg, base, d, u0, sub_rows, host_fallback)
 
 
 def _start_data(cfg: _Config, d: _Data, sub_rows) -> _Data:
@@ -199,7 +199,8 @@ def _starts_body(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u, extra_u, su
     return _start_points(cfg, base, _start_data(cfg, d, sub_rows), grid_u, extra_u, columns)
 
 
-def _solves_body(cfg: _Config, base: AbstractBRDF, d: _Data, u0, sub_rows=None) -> dict:
+def _solves_body(cfg: _Config, base: AbstractBRDF, d: _Data, u0, sub_rows=None,
+                 host_fallback: bool = False) -> dict:
     """The program's second part: the solves from the starts ``u0`` (on the subsample),
     the best one refined on all data, the outputs (:func:`_finish`)."""
     from ._fit_solver import _solve  # optimistix: imported where a program is traced
@@ -235,7 +236,7 @@ def _solves_body(cfg: _Config, base: AbstractBRDF, d: _Data, u0, sub_rows=None) 
         H_u = out_s[3][best] if keep_jtj else None
         steps_start = jnp.zeros_like(steps_f)  # no separate start-finding stage
     return _finish(cfg, base, d, u_f, ok_f, H_u, res_f, steps_f, steps_start,
-                   jnp.sum(steps_s))
+                   jnp.sum(steps_s), host_fallback=host_fallback)
 
 
 def _start_points(cfg: _Config, base: AbstractBRDF, sub: _Data, grid_u, extra_u, columns,
@@ -289,14 +290,21 @@ def _h_direct(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array) -> Array:
 
 
 def _finish(cfg: _Config, base: AbstractBRDF, d: _Data, u_f, ok_f, H_u, res_f, steps_f,
-            steps_start, steps_all, direct: bool = True) -> dict:
+            steps_start, steps_all, direct: bool = True, host_fallback: bool = False
+            ) -> dict:
     """The program's outputs at the solution ``u_f``: values, residuals, cost, lobe
     samples and the parameters' statistics (:func:`_with_statistics`) from JᵀJ w.r.t. the
-    physical parameters (from the solver's ``H_u`` where usable).
+    physical parameters (from the solver's ``H_u``).
 
+    Where ``H_u`` is not usable (a parameter at its bound, a failed solve), JᵀJ is
+    evaluated directly instead (:func:`_h_direct`): here, in a ``lax.cond`` branch; or with
+    ``host_fallback`` (a single fit's programs) by the host after the program, "h_usable"
+    saying when (:func:`_with_direct_statistics`: a program of its own, compiled only when a
+    fit needs it; as a branch, a third copy of the model and its tangents, it took ~0.1 s of
+    compiling the CLI's solves' program, 1.16 → 1.06 s, medians of 6); or with
     ``direct=False`` (a batch deciding for a whole chunk, ``finish_chunk`` in
-    :func:`_program_many`): JᵀJ is returned as "H" instead of the statistics, and where
-    ``H_u`` is not usable it is left as is and "h_usable" says so.
+    :func:`_program_many`) for the chunks holding such an item, JᵀJ then returned as "H"
+    instead of the statistics.
     """
     loss = LOSSES[cfg.loss]
     x = _u_to_x(cfg, u_f)
@@ -312,11 +320,11 @@ def _finish(cfg: _Config, base: AbstractBRDF, d: _Data, u_f, ok_f, H_u, res_f, s
         _, dxdu = jax.jvp(lambda u: _u_to_x(cfg, u), (u_f,), (jnp.ones_like(u_f),))
         usable = ok_f & jnp.all(jnp.abs(dxdu) > REUSE_MIN_SLOPE * (1.0 + jnp.abs(x)))
         usable &= jnp.all(jnp.isfinite(H_u))
-        if direct:
-            H = jax.lax.cond(usable, lambda: H_u / jnp.outer(dxdu, dxdu),
-                             lambda: _h_direct(cfg, base, d, x))
+        H = H_u / jnp.outer(dxdu, dxdu)
+        if direct and not host_fallback:
+            H = jax.lax.cond(usable, lambda: H, lambda: _h_direct(cfg, base, d, x))
         else:
-            H, extra = H_u / jnp.outer(dxdu, dxdu), {"h_usable": usable}
+            extra = {"h_usable": usable}
     elif cfg.n_free:
         H = _h_direct(cfg, base, d, x)
     else:
@@ -329,6 +337,26 @@ def _finish(cfg: _Config, base: AbstractBRDF, d: _Data, u_f, ok_f, H_u, res_f, s
     }
     out["finite"] = jnp.all(jnp.isfinite(x)) & jnp.isfinite(out["cost"])
     return _with_statistics(cfg, out) if direct else out
+
+
+def _direct_statistics(cfg: _Config, base: AbstractBRDF, d: _Data, wi, wo, x, cost,
+                       n_fitted) -> dict:
+    """:func:`_statistics` from JᵀJ evaluated directly at ``x`` (:func:`_h_direct`)."""
+    H = _h_direct(cfg, base, _with_geometry(d, wi, wo), x)
+    return _statistics(cfg, {"H": H, "cost": cost, "n_fitted": n_fitted, "x": x})
+
+
+_direct_statistics_jit = filter_jit(_direct_statistics)
+
+
+def _with_direct_statistics(prob: "_Problem", out: dict) -> dict:
+    """A single fit's outputs ``out`` (its program run), with the statistics from JᵀJ
+    evaluated directly when the solver's was not usable ("h_usable", :func:`_finish`)."""
+    usable = out.pop("h_usable", None)
+    if usable is None or bool(usable):
+        return out
+    return out | _direct_statistics_jit(prob.cfg, prob.base, prob.data, prob.wi, prob.wo,
+                                        out["x"], out["cost"], out["n_fitted"])
 
 
 def _with_statistics(cfg: _Config, out: dict) -> dict:
@@ -369,13 +397,14 @@ def _single_starts(cfg: _Config, base, d: _Data, grid_u, extra_u, wi, wo, sub_ro
 
 def _single_solves(cfg: _Config, base, d: _Data, u0, wi, wo, sub_rows):
     """A single fit's second program: its solves and outputs (:func:`_solves_body`)."""
-    return _solves_body(cfg, base, _with_geometry(d, wi, wo), u0, sub_rows)
+    return _solves_body(cfg, base, _with_geometry(d, wi, wo), u0, sub_rows,
+                        host_fallback=True)
 
 
 def _single_whole(cfg: _Config, base, d: _Data, grid_u, extra_u, wi, wo, sub_rows):
     """A single fit as one program: its starts, then its solves (:func:`_program_body`)."""
     return _program_body(cfg, base, _with_geometry(d, wi, wo), grid_u, extra_u,
-                         sub_rows=sub_rows)
+                         sub_rows=sub_rows, host_fallback=True)
 
 
 class _SinglePrograms:
@@ -1356,7 +1385,8 @@ def fit(
     )
     out = _run_program(prob)  # dispatched: it runs while the host gathers the data's facts
     facts = _single_facts(prob)
-    out = jax.block_until_ready(out)  # (made numpy arrays once, by _result_from)
+    out = _with_direct_statistics(prob, jax.block_until_ready(out))  # (made numpy
+    # arrays once, by _result_from)
     return _result_from(prob, out, time.perf_counter() - t0, facts)
 
 
