@@ -1385,8 +1385,8 @@ def fit(
     )
     out = _run_program(prob)  # dispatched: it runs while the host gathers the data's facts
     facts = _single_facts(prob)
-    out = _with_direct_statistics(prob, jax.block_until_ready(out))  # (made numpy
-    # arrays once, by _result_from)
+    # (made numpy arrays once, by _result_from)
+    out = _with_direct_statistics(prob, jax.block_until_ready(out))
     return _result_from(prob, out, time.perf_counter() - t0, facts)
 
 

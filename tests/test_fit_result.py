@@ -121,7 +121,7 @@ def test_covariance_of_determined_and_undetermined_parameters():
     assert cov.shape == (0, 0) and ident.shape == (0,)
 
 
-def test_single_fit_at_a_bound_gets_the_direct_jacobian():
+def test_single_fit_at_a_bound_gets_the_direct_jacobian(monkeypatch):
     # No diffuse part: kd runs to its bound 0, where the solver's JᵀJ (in the unconstrained
     # u) cannot be turned into JᵀJ in x; the fit then evaluates JᵀJ at the optimum directly
     # (a program of its own) and its statistics are those of that JᵀJ.
@@ -142,11 +142,8 @@ def test_single_fit_at_a_bound_gets_the_direct_jacobian():
         calls.append(1)
         return real(*a)
 
-    _fit._direct_statistics_jit = counted
-    try:
-        r = brdffit.fit(meas, "cook-torrance", loss="absolute")
-    finally:
-        _fit._direct_statistics_jit = real
+    monkeypatch.setattr(_fit, "_direct_statistics_jit", counted)
+    r = brdffit.fit(meas, "cook-torrance", loss="absolute")
     assert calls == [1]  # the solver's JᵀJ was not usable: evaluated directly
     assert r.params["kd"] < 1e-6 and "kd is at its lower bound" in r.message
     assert np.all(np.isfinite(r.covariance))
