@@ -418,9 +418,9 @@ class _SinglePrograms:
     cache dir: one call, the data transferred and a deferred geometry computed once.
     Measured, one process, interleaved, medians of 101: N = 10⁴ 5.69 → 5.57 ms, 3·10⁴ 9.19
     → 8.64 ms against the two programs below; the results are the same to the bit
-    (tests/test_fit_export.py compares them). ``starts`` (:func:`_single_starts`) and
-    ``solves`` (:func:`_single_solves`) are the same fit as two smaller programs, which a
-    CLI run with a cache dir exports and compiles side by side (:func:`_exported_calls`).
+    (tests/test_fit_export.py compares them). ``flat_starts`` (:func:`_single_starts`) and
+    ``flat_solves`` (:func:`_single_solves`) are the same fit as two smaller programs, which
+    a CLI run with a cache dir exports and compiles side by side (:func:`_exported_calls`).
     Measured, N = 10⁴ (the CLI's program, one stage), export + compile + run in a fresh
     process, five each: one program 2.45–2.83 s (median 2.57), two compiled side by side
     2.21–2.51 s (2.33). Flat leaves and ``jax.jit``, not
@@ -430,8 +430,6 @@ class _SinglePrograms:
 
     def __init__(self, cfg: _Config, static, treedef):
         self.cfg, self.static, self.treedef = cfg, static, treedef
-        self.starts = jit(self.flat_starts)
-        self.solves = jit(self.flat_solves)
         self.whole = jit(self.flat_whole)
         self._keys: dict = {}  # leaf shapes/dtypes → their _export_key
 

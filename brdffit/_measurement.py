@@ -72,7 +72,7 @@ class Measurement:
         if self.mask is None:
             self.mask = aligned_full(self.values.shape, True, dtype=bool)
         else:
-            mk = np.array(self.mask, dtype=bool, copy=True)
+            mk = np.asarray(self.mask, dtype=bool)  # copied (aligned) below
             mk = mk[:, None] if mk.ndim == 1 else mk
             try:
                 self.mask = aligned_copy(np.broadcast_to(mk, values.shape))
