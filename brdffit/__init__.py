@@ -119,6 +119,7 @@ _EXPORTS.update(
             "merl_angles",
             "merl_index",
             "merl_index_of_directions",
+            "read_alta",
             "read_astm",
             "read_blacklab",
             "read_exr_capture",
@@ -126,7 +127,9 @@ _EXPORTS.update(
             "read_measurement",
             "read_merl",
             "read_native_csv",
+            "read_pabopto",
             "read_zemax",
+            "write_alta",
             "write_astm",
             "write_exr_capture",
             "write_exr_image",
@@ -169,7 +172,8 @@ _EXPORTS.update(
 )
 # fitting
 _EXPORTS.update(dict.fromkeys(["compare", "fit", "fit_many"], "_fit"))
-_EXPORTS.update(dict.fromkeys(["ChannelStack"], "_models"))
+_EXPORTS.update(dict.fromkeys(["ChannelStack", "ScaledBRDF"], "_models"))
+_EXPORTS.update(dict.fromkeys(["ScaleFactor"], "_scale"))
 _EXPORTS.update(dict.fromkeys(["LOSSES"], "_losses"))
 _EXPORTS.update(dict.fromkeys(["ComparisonResult", "FitResult"], "_result"))
 # rendering, plots, reports
@@ -254,6 +258,7 @@ if TYPE_CHECKING:  # static analysers and IDEs see the real imports
         merl_angles,
         merl_index,
         merl_index_of_directions,
+        read_alta,
         read_astm,
         read_blacklab,
         read_exr_capture,
@@ -261,7 +266,9 @@ if TYPE_CHECKING:  # static analysers and IDEs see the real imports
         read_measurement,
         read_merl,
         read_native_csv,
+        read_pabopto,
         read_zemax,
+        write_alta,
         write_astm,
         write_exr_capture,
         write_exr_image,
@@ -284,6 +291,7 @@ if TYPE_CHECKING:  # static analysers and IDEs see the real imports
         Lambert,
         Phong,
         PhongClassic,
+        ScaledBRDF,
         TorranceSparrow,
         make_model,
         model_class,
@@ -318,6 +326,7 @@ if TYPE_CHECKING:  # static analysers and IDEs see the real imports
     )
     from ._report import Report, write_report
     from ._result import ComparisonResult, FitResult
+    from ._scale import ScaleFactor
     from ._simulate import (
         IMPERFECTIONS,
         PLANS,

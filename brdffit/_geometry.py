@@ -185,6 +185,11 @@ class Geometry(NamedTuple):
       cos_theta_d: ωi·h = ωo·h
       cos_alpha: max(0, ωr·ωo), ωr = reflect(ωi) — the Phong lobe's cosine
       theta_h: polar angle of h, via atan2 (finite gradient at h = n)
+      h_x, h_y: the unit half vector's tangent-plane components (anisotropic lobes)
+      wi_x, wi_y, wo_x, wo_y: the directions' tangent-plane components (anisotropic
+        masking, azimuth differences: wi_x wo_x + wi_y wo_y = sinθi sinθo cos(φi − φo))
+
+    A compiled fit computes only the fields its model reads (``brdffit._fit.fields``).
     """
 
     cos_theta_i: Array
@@ -193,6 +198,12 @@ class Geometry(NamedTuple):
     cos_theta_d: Array
     cos_alpha: Array
     theta_h: Array
+    h_x: Array = None
+    h_y: Array = None
+    wi_x: Array = None
+    wi_y: Array = None
+    wo_x: Array = None
+    wo_y: Array = None
 
 
 def geometry(wi: ArrayLike, wo: ArrayLike, fields: tuple[str, ...] | None = None) -> Geometry:
@@ -230,6 +241,12 @@ def _geometry_all(wi: ArrayLike, wo: ArrayLike) -> Geometry:
         cos_theta_d=jnp.clip(xi * hx + yi * hy + zi * hz, -1.0, 1.0),
         cos_alpha=jnp.clip(rx * xo + ry * yo + rz * zo, 0.0, 1.0),
         theta_h=theta_h,
+        h_x=hx,
+        h_y=hy,
+        wi_x=xi,
+        wi_y=yi,
+        wo_x=xo,
+        wo_y=yo,
     )
 
 

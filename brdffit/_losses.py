@@ -13,6 +13,7 @@ cost = ½ Σ r². Inputs are arrays of one shape, (N, C):
 | ``absolute`` | f_model − f_meas | plain L2 in 1/sr (dominated by the specular peak) |
 | ``chi2`` | (f_model − f_meas)/σ | weighted least squares: −2 ln L of Gaussian noise |
 | ``log`` | ln f_model − ln f_meas | log-space L2, unweighted; f_meas ≤ 0 masked |
+| ``log-floor`` | ln(f_model + ε) − ln(f_meas + ε), ε = 10⁻³ median f_meas | log with a floor |
 | ``ngan`` | √w (f_model − f_meas) cos θi | [Ngan] cosine-weighted L2 |
 | ``low-log`` | ln(1 + f_model cos θi) − ln(1 + f_meas cos θi) | [Löw] |
 | ``cube-root`` | (f_model cos θi)^(1/3) − (f_meas cos θi)^(1/3) | [cube root] |
@@ -46,13 +47,16 @@ a = f·exp(E[ln(1 + ε)]) ≈ f·(1 − σ_rel²/2), a quarter of that bias.
 """
 
 import dataclasses
+import warnings
 from collections.abc import Callable
 
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array
 
 # Numerical guards.
 LOG_FLOOR = 1e-300  # ln(f) of a model value ≤ 0 is taken at this floor (finite gradient 0)
+FLOOR_FRACTION = 1e-3  # log-floor's ε per channel: this × the median positive value
 CBRT_FLOOR = 1e-30  # (f cos θi)^(1/3) is linearised below this (d/dx x^(1/3) → ∞ at 0)
 
 
@@ -80,6 +84,8 @@ class Loss:
     positive_data: bool = False  # samples with f_meas ≤ 0 are masked (division or log of f_meas)
     noise_normalised: bool = False  # residuals are in units of σ (covariance needs no rescaling)
     affine: bool = False  # r = w·(f_model − f_meas) with w independent of f_model
+    # The residual's sigma argument carries the noise floor ε per channel (floor_of), not σ.
+    floored: bool = False
 
 
 def _relative(f, y, sigma, cos_i, w):
@@ -101,6 +107,21 @@ def _chi2(f, y, sigma, cos_i, w):
 def _log(f, y, sigma, cos_i, w):
     del sigma, cos_i
     return jnp.sqrt(w) * (_safe_log(f) - _safe_log(y))
+
+
+def _log_floor(f, y, eps, cos_i, w):
+    del cos_i
+    return jnp.sqrt(w) * (_safe_log(f + eps) - _safe_log(y + eps))
+
+
+def floor_of(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """The ``log-floor`` loss's ε per channel (C,): FLOOR_FRACTION × the median of the
+    positive fitted values (1 where a channel has none)."""
+    v = np.where(mask & (values > 0), values, np.nan)
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN channel
+        med = np.nanmedian(v, axis=0)
+    return FLOOR_FRACTION * np.where(np.isfinite(med), med, 1.0)
 
 
 def _ngan(f, y, sigma, cos_i, w):
@@ -129,6 +150,9 @@ LOSSES: dict[str, Loss] = {
              description="(f_model − f_meas)/σ"),
         Loss(name="log", residual=_log, positive_data=True,
              description="ln f_model − ln f_meas"),
+        Loss(name="log-floor", residual=_log_floor, positive_data=True, floored=True,
+             description="ln(f_model + ε) − ln(f_meas + ε), ε = 10⁻³ × median f_meas per "
+                         "channel: log residuals that do not chase values near zero"),
         Loss(name="ngan", residual=_ngan, affine=True,
              description="√w (f_model − f_meas) cos θi (Ngan et al. 2005)"),
         Loss(name="low-log", residual=_low_log,

@@ -93,3 +93,86 @@ def v_cavity_g(
     g_o = 2.0 * ch * jnp.asarray(cos_theta_o) / cd
     g_i = 2.0 * ch * jnp.asarray(cos_theta_i) / cd
     return jnp.clip(jnp.minimum(jnp.minimum(g_o, g_i), 1.0), 0.0, 1.0)
+
+
+# --- Trowbridge–Reitz (GGX), generalised TR, anisotropic forms, Smith masking -------------
+def ggx_d(cos_theta_h: ArrayLike, alpha: ArrayLike) -> Array:
+    """GGX / Trowbridge–Reitz distribution D = α² / (π (1 + (α² − 1) cos²θh)²)
+    (= α² / (π cos⁴θh (α² + tan²θh)²), Walter et al. 2007, eq. 33). Zero for cosθh ≤ 0."""
+    c = jnp.asarray(cos_theta_h)
+    a2 = jnp.asarray(alpha) ** 2
+    den = 1.0 + (a2 - 1.0) * c * c
+    return jnp.where(c > 0, a2 / (jnp.pi * den * den), 0.0)
+
+
+def gtr_d(cos_theta_h: ArrayLike, alpha: ArrayLike, gamma: ArrayLike) -> Array:
+    """Generalised Trowbridge–Reitz (Burley 2012, appendix B.2), normalised:
+
+        D = (γ − 1)(α² − 1) / (π (1 − (α²)^(1−γ))) · (1 + (α² − 1) cos²θh)^(−γ)
+
+    γ = 2 is GGX; γ → 1 Burley's clear-coat lobe. The constant is computed as
+    expm1(L) (γ − 1) / (−expm1((1 − γ) L)) / π with L = ln α², finite through α = 1
+    (there its series (1 + γL/2)/π) and γ → 1. Zero for cosθh ≤ 0."""
+    c = jnp.asarray(cos_theta_h)
+    alpha = jnp.asarray(alpha)
+    gamma = jnp.asarray(gamma)
+    log_a2 = 2.0 * jnp.log(alpha)
+    near_one = jnp.abs(log_a2) < 1e-8
+    lg = jnp.where(near_one, 1e-8, log_a2)
+    ratio = jnp.expm1(lg) * (gamma - 1.0) / (-jnp.expm1((1.0 - gamma) * lg))
+    ratio = jnp.where(near_one, 1.0 + 0.5 * gamma * log_a2, ratio)  # its series at α = 1
+    base = 1.0 + (alpha * alpha - 1.0) * c * c
+    return jnp.where(c > 0, ratio / jnp.pi * jnp.exp(-gamma * jnp.log(base)), 0.0)
+
+
+def ggx_d_aniso(h_x, h_y, h_z, alpha_x, alpha_y) -> Array:
+    """Anisotropic GGX: D = 1 / (π αx αy ((hx/αx)² + (hy/αy)² + hz²)²)
+    (Heitz 2014, eq. 85; x the tangent). Zero for hz ≤ 0."""
+    q = (h_x / alpha_x) ** 2 + (h_y / alpha_y) ** 2 + h_z * h_z
+    return jnp.where(h_z > 0, 1.0 / (jnp.pi * alpha_x * alpha_y * q * q), 0.0)
+
+
+def beckmann_d_aniso(h_x, h_y, h_z, alpha_x, alpha_y) -> Array:
+    """Anisotropic Beckmann: D = exp(−((hx/αx)² + (hy/αy)²)/hz²) / (π αx αy hz⁴)
+    (Heitz 2014, eq. 83). Zero for hz ≤ 0."""
+    valid = h_z > EPS_COS
+    z = jnp.where(valid, h_z, 1.0)
+    z2 = z * z
+    e = ((h_x / alpha_x) ** 2 + (h_y / alpha_y) ** 2) / z2
+    return jnp.where(valid, jnp.exp(-e) / (jnp.pi * alpha_x * alpha_y * z2 * z2), 0.0)
+
+
+def a2_tan2(cos_theta: ArrayLike, alpha: ArrayLike) -> Array:
+    """α² tan²θ of a direction: the argument of Smith's Λ (isotropic roughness α)."""
+    c = jnp.maximum(jnp.asarray(cos_theta), EPS_COS)  # grazing: tan θ → ∞
+    return jnp.asarray(alpha) ** 2 * (1.0 - c * c) / (c * c)
+
+
+def a2_tan2_aniso(v_x, v_y, v_z, alpha_x, alpha_y) -> Array:
+    """α(φ)² tan²θ = (vx² αx² + vy² αy²) / vz² of a direction (Heitz 2014, eq. 80)."""
+    z = jnp.maximum(v_z, EPS_COS)
+    return ((v_x * alpha_x) ** 2 + (v_y * alpha_y) ** 2) / (z * z)
+
+
+def smith_lambda_ggx(a2_tan2: ArrayLike) -> Array:
+    """Smith's Λ for GGX: (√(1 + α² tan²θ) − 1) / 2 (Heitz 2014, eq. 86), written as
+    α² tan²θ / (2 (√(1 + α² tan²θ) + 1)) so that it is accurate near the normal."""
+    t = jnp.asarray(a2_tan2)
+    return t / (2.0 * (jnp.sqrt(1.0 + t) + 1.0))
+
+
+def smith_lambda_beckmann(a2_tan2: ArrayLike) -> Array:
+    """Smith's Λ for Beckmann, exact: with a = 1/(α tanθ),
+    Λ = (exp(−a²)/(a √π) − erfc(a)) / 2 (Heitz 2014, eq. 84)."""
+    t = jnp.maximum(jnp.asarray(a2_tan2), 1e-300)
+    a = 1.0 / jnp.sqrt(t)
+    lam = 0.5 * (jnp.exp(-a * a) / (a * jnp.sqrt(jnp.pi)) - jax.scipy.special.erfc(a))
+    return jnp.where(a > 30.0, 0.0, jnp.maximum(lam, 0.0))  # a > 30: Λ < 1e-390
+
+
+def smith_g(lambda_i: ArrayLike, lambda_o: ArrayLike, height_correlated: bool = True) -> Array:
+    """Smith shadowing-masking from the two directions' Λ: height-correlated
+    1 / (1 + Λi + Λo) (Heitz 2014, eq. 99) or separable 1 / ((1 + Λi)(1 + Λo)) (eq. 98)."""
+    if height_correlated:
+        return 1.0 / (1.0 + lambda_i + lambda_o)
+    return 1.0 / ((1.0 + lambda_i) * (1.0 + lambda_o))

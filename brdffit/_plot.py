@@ -53,7 +53,9 @@ def _figure(width: float, height: float):
 
 
 def _model_of(result):
-    return getattr(result, "model", result)
+    """What is drawn against the measured values: a result's signal model (its BRDF, times
+    the fitted scale for data of unknown scale), or a model as given."""
+    return getattr(result, "signal_model", getattr(result, "model", result))
 
 
 def _channel_indices(channels, channel) -> list[int]:

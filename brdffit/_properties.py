@@ -11,6 +11,7 @@ import math
 
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array
 
 from ._geometry import rotate_z, spherical_to_direction
 from ._xla import jit
@@ -58,6 +59,20 @@ def _graded_nodes(
     return nodes, weights
 
 
+def hemisphere_rule(w: np.ndarray, order: int = 12) -> tuple[Array, np.ndarray]:
+    """Directions v (T, P, 3) and weights W (T, P) of ∫_H g(v) cosθv dωv for a fixed
+    direction ``w``: composite Gauss–Legendre in (θ, φ), panels graded toward w's mirror
+    direction (:func:`_graded_nodes`), the cosine and dω = sinθ dθ dφ in W."""
+    theta_f = math.atan2(math.hypot(w[0], w[1]), w[2])
+    phi_f = math.atan2(w[1], w[0])
+    t_nodes, t_w = _graded_nodes(theta_f, 0.0, math.pi / 2, order)
+    # φ measured from the specular azimuth φ + π, graded toward 0 (the lobe's centre).
+    p_nodes, p_w = _graded_nodes(0.0, -math.pi, math.pi, order)
+    T, P = np.meshgrid(t_nodes, p_nodes + phi_f + math.pi, indexing="ij")
+    W = np.outer(t_w, p_w) * np.sin(T) * np.cos(T)  # dω = sinθ dθ dφ, times the cosine
+    return spherical_to_direction(jnp.asarray(T), jnp.asarray(P)), W
+
+
 def directional_albedo(model, wo, order: int = 12, *, fixed: str = "wo") -> np.ndarray:
     """Directional-hemispherical reflectance ρ(ωo) = ∫_H f_r(ωi, ωo) cosθi dωi (P13).
 
@@ -74,14 +89,7 @@ def directional_albedo(model, wo, order: int = 12, *, fixed: str = "wo") -> np.n
     if fixed not in ("wo", "wi"):
         raise ValueError(f"fixed must be 'wo' or 'wi', got {fixed!r}")
     w = np.asarray(wo, dtype=float)
-    theta_f = math.atan2(math.hypot(w[0], w[1]), w[2])
-    phi_f = math.atan2(w[1], w[0])
-    t_nodes, t_w = _graded_nodes(theta_f, 0.0, math.pi / 2, order)
-    # φ measured from the specular azimuth φ + π, graded toward 0 (the lobe's centre).
-    p_nodes, p_w = _graded_nodes(0.0, -math.pi, math.pi, order)
-    T, P = np.meshgrid(t_nodes, p_nodes + phi_f + math.pi, indexing="ij")
-    W = np.outer(t_w, p_w) * np.sin(T) * np.cos(T)  # dω = sinθ dθ dφ, times the cosine
-    v = spherical_to_direction(jnp.asarray(T), jnp.asarray(P))
+    v, W = hemisphere_rule(w, order)
     w_b = jnp.broadcast_to(jnp.asarray(w), v.shape)
     f = _eval(model, v, w_b) if fixed == "wo" else _eval(model, w_b, v)
     if f.ndim == 3:

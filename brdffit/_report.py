@@ -132,7 +132,9 @@ def _build(measurement, result, comparison, root: pathlib.Path, resolution: int)
     if np.size(result.correlation):
         save(_plot.plot_correlation(result), "correlation.png")
 
-    measured_brdf = _render.MeasuredBRDF(meas)
+    # renders and slices are of f_r: a signal of unknown scale is divided by the fitted s
+    measured_brdf = _render.MeasuredBRDF(meas if result.scale is None
+                                         else result.scale.brdf_of(meas))
     renders, delta_e, de_maps = {}, {}, {}
     for lighting in LIGHTINGS:
         fitted = _render.render_sphere(model, lighting, resolution, channels=meas.channels)
@@ -234,6 +236,11 @@ img{max-width:100%;border:1px solid #eee;margin:.3em 0}.grid{display:flex;flex-w
 .grid figure{margin:0}.bad{color:#b00;font-weight:bold}.ok{color:#070;font-weight:bold}"""
 
 
+def fmt_held(v) -> str:
+    """A held-out cost for the report's table ("—" when a fold failed)."""
+    return "—" if v is None else f"{float(v):.6g}"
+
+
 def _html(measurement, result, comparison, delta_e, root: pathlib.Path) -> str:
     from ._version import __version__
 
@@ -268,16 +275,22 @@ def _html(measurement, result, comparison, delta_e, root: pathlib.Path) -> str:
     if warnings:
         parts += [f"<h2 class='bad'>Warnings ({len(warnings)})</h2><ul class='warnings'>"
                   + "".join(f"<li>{e(w)}</li>" for w in warnings) + "</ul>"]
-    parts += [
-        "<h2>Parameters</h2>", params, "<h2>Fit quality</h2>", quality,
-    ]
+    parts += ["<h2>Parameters</h2>", params]
+    if getattr(result, "scale", None) is not None:
+        parts += [f"<p class='scale'>The values are a signal of unknown scale: "
+                  f"{e(result.scale.describe())}.</p>"]
+    parts += ["<h2>Fit quality</h2>", quality]
     if comparison is not None:
+        criterion = getattr(comparison, "criterion", "aic")
+        held = criterion == "cv"
         rows = [(r["rank"], r["model"], r["n_params"], f"{r['cost']:.6g}", f"{r['aic']:.2f}",
                  f"{r['delta_aic']:.2f}", f"{r['bic']:.2f}", f"{r['delta_bic']:.2f}",
+                 *((fmt_held(r.get("held_out_cost")),) if held else ()),
                  "yes" if r["converged"] else "no") for r in comparison.rows()]
-        parts += ["<h2>Model comparison (ranked by AIC)</h2>",
+        title = {"aic": "AIC", "bic": "BIC", "cv": "cross-validated held-out cost"}
+        parts += [f"<h2>Model comparison (ranked by {title.get(criterion, criterion)})</h2>",
                   _table(("rank", "model", "params", "cost", "AIC", "ΔAIC", "BIC", "ΔBIC",
-                          "converged"), rows)]
+                          *(("held-out cost",) if held else ()), "converged"), rows)]
     de_rows = [(k, f"{v['mean']:.3g}", f"{v['median']:.3g}", f"{v['p95']:.3g}",
                 f"{v['max']:.3g}", v["n_pixels"], percent_text(v['coverage']))
                for k, v in delta_e.items()]

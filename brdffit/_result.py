@@ -7,6 +7,8 @@ from typing import Any
 
 import numpy as np
 
+from ._scale import ScaleFactor
+
 JSON_FORMAT = "brdffit.FitResult/1"
 NOTE = "; note: "  # between a fit's status and its warnings in ``FitResult.message``
 
@@ -107,6 +109,11 @@ class FitResult:
         determined, strongly correlated parameters, a lobe narrower than the sampling, a
         poorly constrained Fresnel term, a solve that ended above its start's cost, and
         regions of systematic residuals (empty: none of these was found).
+      scale: for a measurement in arbitrary units (``fit(..., scale="free")``, the default
+        when its metadata says ``unknown_scale``), the fitted overall scale s
+        (:class:`brdffit.ScaleFactor`): ``model`` and ``params`` are then the BRDF in 1/sr
+        normalised to the stated albedo, and the signal is s · f_r (:attr:`signal_model`);
+        None when the values are f_r in 1/sr.
     """
 
     model: Any = _DeferredField()
@@ -137,6 +144,17 @@ class FitResult:
     n_starts: int = 1
     per_channel: bool = False
     warnings: list[str] = dataclasses.field(default_factory=list)
+    scale: ScaleFactor | None = None
+
+    @property
+    def signal_model(self) -> Any:
+        """What the fit compared with the measured values: :attr:`model`, times the
+        :attr:`scale` when the measurement's units are unknown."""
+        if self.scale is None:
+            return self.model
+        from ._models import ScaledBRDF
+
+        return ScaledBRDF(self.model, np.asarray(self.scale.value, dtype=float))
 
     @property
     def status(self) -> str:
@@ -165,6 +183,8 @@ class FitResult:
             f"AIC {self.aic:.6g}, BIC {self.bic:.6g}, {self.n_samples} values, "
             f"{self.n_params} free parameters, {self.n_steps} steps, {self.wall_time_s:.3g} s"
         )
+        if self.scale is not None:
+            lines.append(f"  {self.scale.describe()}")
         lines += [f"  warning: {w}" for w in self.warnings]
         return "\n".join(lines)
 
@@ -190,6 +210,8 @@ class FitResult:
         d["channels"] = list(self.channels)
         d["fixed"] = self.fixed
         d["warnings"] = list(self.warnings)
+        if self.scale is not None:
+            d["scale"] = self.scale.to_dict()
         return _to_jsonable(d)
 
     def to_json(self, indent: int | None = 2) -> str:
@@ -240,6 +262,8 @@ class FitResult:
             n_steps_start=int(d.get("n_steps_start", 0)), solver=str(d.get("solver", "lm")),
             n_starts=int(d.get("n_starts", 1)), per_channel=per_channel,
             warnings=list(warnings),
+            scale=None if d.get("scale") is None else ScaleFactor.from_dict(
+                _from_jsonable(d["scale"])),
         )
 
     @classmethod
@@ -256,56 +280,107 @@ class FitResult:
 
 @dataclasses.dataclass(eq=False)
 class ComparisonResult:
-    """Several models fitted to one measurement, ranked by AIC (BIC shown beside it).
+    """Several models fitted to one measurement, ranked by a model-selection criterion.
 
-    ``results`` is sorted best first (lowest AIC; non-converged fits after converged ones).
+    ``results`` is sorted best first: lowest ``criterion`` (``"aic"``, ``"bic"``, or
+    ``"cv"``: the cross-validated held-out cost), non-converged fits after converged ones.
+    ``held_out``: aligned with ``results``, each model's held-out cost
+    (:class:`brdffit._fit.selection.HeldOutCost`: the total, per-fold numbers), or None when
+    not computed (criterion ``"aic"``/``"bic"``); ``folds``: the folds used
+    (:class:`brdffit._fit.selection.Folds`), or None.
     """
 
     results: list[FitResult]
     criterion: str = "aic"
+    held_out: list[Any] | None = None
+    folds: Any = None
 
     @property
     def best(self) -> FitResult:
         return self.results[0]
 
+    def _held(self) -> list[Any]:
+        return list(self.held_out) if self.held_out is not None else [None] * len(self.results)
+
     def rows(self) -> list[dict[str, Any]]:
-        """One dict per model: rank, model, parameters, cost, AIC/BIC and their deltas."""
+        """One dict per model: rank, model, parameters, cost, AIC/BIC and their deltas, the
+        held-out cost (None when not computed or a fold failed), its delta to the lowest
+        and the standard error of that delta (paired over the held-out values), and a note
+        on failed or non-converged fold fits."""
         if not self.results:
             return []
         aic0 = min(r.aic for r in self.results)
         bic0 = min(r.bic for r in self.results)
-        return [
-            {
+        held = self._held()
+        costs = [h.cost for h in held if h is not None and h.cost is not None]
+        ref = next((h for h in held if h is not None and h.cost is not None
+                    and h.cost == min(costs)), None)
+        rows = []
+        for i, (r, h) in enumerate(zip(self.results, held, strict=True)):
+            cv = None if h is None else h.cost
+            rows.append({
                 "rank": i + 1, "model": r.model_name, "n_params": r.n_params,
                 "cost": r.cost, "rmse": r.rmse, "reduced_chi2": r.reduced_chi2,
                 "aic": r.aic, "delta_aic": r.aic - aic0, "bic": r.bic,
-                "delta_bic": r.bic - bic0, "converged": r.converged,
-            }
-            for i, r in enumerate(self.results)
-        ]
+                "delta_bic": r.bic - bic0,
+                "held_out_cost": cv,
+                "delta_held_out": None if cv is None or ref is None else cv - ref.cost,
+                "delta_held_out_se": None if cv is None or ref is None
+                else _paired_se(h.pointwise, ref.pointwise),
+                "held_out_note": None if h is None else h.note(),
+                "converged": r.converged,
+            })
+        return rows
 
     def table(self) -> str:
-        """Markdown table, best model first."""
-        head = ("| rank | model | params | cost | rmse | reduced χ² | AIC | ΔAIC | BIC | ΔBIC "
-                "| converged |\n|---|---|---|---|---|---|---|---|---|---|---|")
-        lines = [head]
+        """Markdown table, best model first (held-out columns when they were computed; the
+        folds are described by ``folds.describe()``)."""
+        cv = self.held_out is not None
+        cols = ["rank", "model", "params", "cost", "rmse", "reduced χ²", "AIC", "ΔAIC", "BIC",
+                "ΔBIC"] + (["held-out cost", "Δheld-out ± se"] if cv else []) + ["converged"]
+        lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
         for row in self.rows():
             chi = "—" if row["reduced_chi2"] is None else f"{row['reduced_chi2']:.4g}"
-            lines.append(
-                f"| {row['rank']} | {row['model']} | {row['n_params']} | {row['cost']:.6g} "
-                f"| {row['rmse']:.4g} | {chi} | {row['aic']:.2f} | {row['delta_aic']:.2f} "
-                f"| {row['bic']:.2f} | {row['delta_bic']:.2f} "
-                f"| {'yes' if row['converged'] else 'no'} |"
-            )
+            cells = [str(row["rank"]), row["model"], str(row["n_params"]), f"{row['cost']:.6g}",
+                     f"{row['rmse']:.4g}", chi, f"{row['aic']:.2f}", f"{row['delta_aic']:.2f}",
+                     f"{row['bic']:.2f}", f"{row['delta_bic']:.2f}"]
+            if cv:
+                cells += [_held_out_text(row), _delta_text(row)]
+            cells.append("yes" if row["converged"] else "no")
+            lines.append("| " + " | ".join(cells) + " |")
         return "\n".join(lines)
 
     def __str__(self) -> str:
         return self.table()
 
     def to_dict(self) -> dict[str, Any]:
-        return _to_jsonable({
+        d = {
             "criterion": self.criterion,
             "best": self.best.model_name if self.results else None,
             "table": self.rows(),
             "results": [r.to_dict() for r in self.results],
-        })
+            "folds": None if self.folds is None else self.folds.to_dict(),
+        }
+        if self.held_out is not None:
+            d["held_out"] = [None if h is None else h.to_dict() for h in self.held_out]
+        return _to_jsonable(d)
+
+
+def _paired_se(a: np.ndarray, b: np.ndarray) -> float:
+    """Standard error of Σ(a − b) over the values both predicted: √(n · var(a − b))
+    (pointwise differences, as for leave-one-out differences in Vehtari, Gelman & Gabry
+    2017, Stat. Comput. 27, 1413)."""
+    both = np.isfinite(a) & np.isfinite(b)
+    d = (a - b)[both]
+    return float(math.sqrt(d.size * np.var(d, ddof=1))) if d.size > 1 else 0.0
+
+
+def _held_out_text(row: dict[str, Any]) -> str:
+    v = "—" if row["held_out_cost"] is None else f"{row['held_out_cost']:.6g}"
+    return v + (f" ({row['held_out_note']})" if row["held_out_note"] else "")
+
+
+def _delta_text(row: dict[str, Any]) -> str:
+    if row["delta_held_out"] is None:
+        return "—"
+    return f"{row['delta_held_out']:.4g} ± {row['delta_held_out_se']:.2g}"

@@ -64,7 +64,32 @@ FIT_TRUTHS = {
     "blinn-phong": {"kd": 0.25, "ks": 0.5, "n": 80.0},
     "torrance-sparrow": {"kd": 0.2, "ks": 0.6, "sigma": 0.2, "eta": 1.6},
     "cook-torrance": {"kd": 0.3, "ks": 0.5, "m": 0.25, "eta": 1.5},
+    "ggx": {"kd": 0.3, "ks": 0.6, "alpha": 0.15, "eta": 1.6},
+    "beckmann": {"kd": 0.3, "ks": 0.5, "alpha": 0.2, "eta": 1.5},
+    "gtr": {"kd": 0.3, "ks": 0.6, "alpha": 0.15, "gamma": 1.6, "eta": 1.5},
+    "ggx-aniso": {"kd": 0.2, "ks": 0.7, "alpha_x": 0.1, "alpha_y": 0.3, "eta": 1.5},
+    "beckmann-aniso": {"kd": 0.2, "ks": 0.7, "alpha_x": 0.12, "alpha_y": 0.3, "eta": 1.5},
+    "oren-nayar": {"kd": 0.6, "sigma_on": 0.4},
+    "oren-nayar-ggx": {"kd": 0.5, "ks": 0.4, "sigma_on": 0.5, "alpha": 0.15, "eta": 1.5},
+    "coated-ggx": {"kd": 0.4, "ks": 0.6, "eta": 1.5, "alpha": 0.12},
+    "coated-2ggx": {"kd": 0.3, "ks1": 0.3, "ks2": 0.5, "eta": 1.5, "alpha1": 0.05,
+                    "alpha2": 0.3},
+    "ward": {"kd": 0.3, "ks": 0.5, "alpha": 0.15},
+    "ward-aniso": {"kd": 0.25, "ks": 0.6, "alpha_x": 0.1, "alpha_y": 0.25},
+    "ashikhmin-shirley": {"kd": 0.5, "ks": 1.0, "rs": 0.3, "nu": 80.0, "nv": 20.0},
+    "lafortune": {"kd": 0.3, "ks": 0.5, "n": 30.0, "cxy": 0.9},
+    "lafortune-retro": {"kd": 0.3, "ks1": 0.4, "n1": 40.0, "cxy1": 1.0, "ks2": 0.2,
+                        "n2": 8.0, "cxy2": 0.8},
+    "abc": {"kd": 0.3, "ks": 0.6, "b": 150.0, "c": 1.2, "eta": 1.5},
 }
+# The card's hand-written families; the golden files and the scipy cross-check on real files
+# cover these and a few composed ones (GOLDEN_MODELS, SCIPY_CHECKED_MODELS), the composed
+# families' own tests the rest (a scipy multi-start over 4–6 shape parameters takes minutes;
+# benchmarks/model_zoo.py compares every family on real files).
+CARD_MODELS = ("lambert", "phong", "phong-classic", "blinn-phong", "torrance-sparrow",
+               "cook-torrance")
+GOLDEN_MODELS = CARD_MODELS + ("ggx", "coated-ggx", "ward")
+SCIPY_CHECKED_MODELS = CARD_MODELS + ("ggx",)
 # Fits in the tests share compiled programs: one data shape per channel count (masked
 # padding, brdffit.fit(pad_to=...)) and the relative loss, usable on data with or without σ.
 FIT_PAD_MONO = 4096

@@ -1,6 +1,7 @@
 """Regenerate the frozen golden fits in tests/golden/ (``make golden``).
 
-Every measurement file in data/synthetic/ is fitted with every registered model, with the
+Every measurement file in data/synthetic/ is fitted with every model of GOLDEN_MODELS (the
+card's families and a few composed ones, tests/helpers.py), with the
 options below, and each result is written as ``tests/golden/<file>.<model>.json``
 (:meth:`brdffit.FitResult.to_json`). ``tests/test_fit_golden.py`` refits and compares.
 
@@ -21,7 +22,14 @@ sys.path.insert(0, str(REPO))
 import numpy as np  # noqa: E402
 
 import brdffit  # noqa: E402
-from tests.helpers import FIT_PAD_MONO, FIT_PAD_RGB, GOLDEN, GOLDEN_PARAMS, SYNTHETIC  # noqa: E402
+from tests.helpers import (  # noqa: E402
+    FIT_PAD_MONO,
+    FIT_PAD_RGB,
+    GOLDEN,
+    GOLDEN_MODELS,
+    GOLDEN_PARAMS,
+    SYNTHETIC,
+)
 
 # The golden fits use the relative loss (defined with or without σ) and pad every file to one
 # shape per channel count, so that all files share one compiled program per model.
@@ -79,7 +87,7 @@ def main(argv=None) -> int:
         return 2
     GOLDEN.mkdir(parents=True, exist_ok=True)
     for f in files:
-        for model in brdffit.MODELS:
+        for model in GOLDEN_MODELS:
             res = fit_file(f, model)
             path = golden_path(f, model)
             status = "converged" if res.converged else "NOT converged"

@@ -1,4 +1,5 @@
-"""Model comparison (issue 5, item 4): compare() picks the generating family by AIC."""
+"""Model comparison: compare() picks the generating family (by AIC with σ and chi2, else by
+cross-validation)."""
 
 import json
 

@@ -1,4 +1,5 @@
-"""Golden fits (issue 5, item 3): every file of data/synthetic/ × every model matches the
+"""Golden fits (issue 5, item 3): every file of data/synthetic/ × every golden model
+(tests/helpers.GOLDEN_MODELS) matches the
 frozen results in tests/golden/ (determined parameters to GOLDEN_PARAMS relative).
 
 The goldens are regenerated only deliberately, by ``make golden``
@@ -8,7 +9,7 @@ The goldens are regenerated only deliberately, by ``make golden``
 import pytest
 
 import brdffit
-from tests.helpers import SYNTHETIC
+from tests.helpers import GOLDEN_MODELS, SYNTHETIC
 from tests.regenerate_golden import differences, fit_file, golden_path, synthetic_files
 
 FILES = synthetic_files() if SYNTHETIC.exists() else []
@@ -16,7 +17,7 @@ FILES = synthetic_files() if SYNTHETIC.exists() else []
 
 def test_synthetic_files_and_goldens_exist():
     assert FILES, f"no measurement files in {SYNTHETIC}: run `make synthetic`, then `make golden`"
-    missing = [golden_path(f, m).name for f in FILES for m in brdffit.MODELS
+    missing = [golden_path(f, m).name for f in FILES for m in GOLDEN_MODELS
                if not golden_path(f, m).exists()]
     assert not missing, f"golden fits missing (run `make golden`): {missing}"
 
@@ -24,7 +25,7 @@ def test_synthetic_files_and_goldens_exist():
 @pytest.mark.parametrize("data_file", FILES, ids=[f.name for f in FILES])
 def test_golden_fits(data_file):
     bad = {}
-    for model in brdffit.MODELS:
+    for model in GOLDEN_MODELS:
         path = golden_path(data_file, model)
         assert path.exists(), f"{path} is missing: run `make golden`"
         golden = brdffit.FitResult.from_json(path.read_text(encoding="utf-8"))

@@ -1,5 +1,7 @@
 """The residual definitions (brdffit.LOSSES): formulas, masking, and fits with each loss."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -19,7 +21,8 @@ def residual(name, w=W):
 
 
 def test_every_loss_is_documented_with_its_formula():
-    assert set(LOSSES) == {"relative", "absolute", "chi2", "log", "ngan", "low-log", "cube-root"}
+    assert set(LOSSES) == {"relative", "absolute", "chi2", "log", "log-floor", "ngan", "low-log",
+                           "cube-root"}
     doc = brdffit._losses.__doc__
     for name, loss in LOSSES.items():
         assert f"``{name}``" in doc and loss.description
@@ -33,6 +36,9 @@ def test_residual_formulas():
     np.testing.assert_allclose(residual("chi2"), sw * (F - Y) / SIG, rtol=EXACT)
     np.testing.assert_allclose(residual("log"), sw * np.log(F / Y), rtol=EXACT, atol=EXACT)
     np.testing.assert_allclose(residual("ngan"), sw * (F - Y) * COS, rtol=EXACT)
+    # log-floor: its sigma argument is the floor ε
+    np.testing.assert_allclose(residual("log-floor"), sw * np.log((F + SIG) / (Y + SIG)),
+                               rtol=EXACT, atol=EXACT)
     np.testing.assert_allclose(
         residual("low-log"), sw * (np.log1p(F * COS) - np.log1p(Y * COS)), rtol=EXACT, atol=EXACT)
     np.testing.assert_allclose(
@@ -105,3 +111,28 @@ def test_weights_and_solid_angle_for_ngan():
         brdffit.fit(meas, "lambert", loss="ngan", weights=np.ones(5))
     with pytest.raises(ValueError, match="finite and ≥ 0"):
         brdffit.fit(meas, "lambert", weights=-w)
+
+
+def test_log_floor_takes_its_floor_from_each_channel_and_ignores_sigma():
+    truth = brdffit.make_model("phong", kd=[0.3, 0.03], ks=[0.4, 0.1], n=40.0)
+    instrument = dataclasses.replace(brdffit.Gonioreflectometer.noise_free(),
+                                     channels="450nm,550nm")
+    meas = brdffit.simulate(truth, brdffit.random_pairs(800, seed=11, theta_max_deg=80.0),
+                            instrument, seed=0)
+    eps = brdffit._losses.floor_of(meas.values, meas.mask)
+    np.testing.assert_allclose(eps, 1e-3 * np.median(meas.values, axis=0), rtol=EXACT)
+    noisy = brdffit.Measurement(wi=meas.wi, wo=meas.wo, channels=meas.channels,
+                                values=meas.values * (1 + 0.02 * np.random.default_rng(0)
+                                                      .standard_normal(meas.values.shape)))
+    res = brdffit.fit(noisy, "phong", loss="log-floor", pad_to=FIT_PAD_MONO * 2)
+    f = np.asarray(res.model(noisy.wi, noisy.wo))
+    eps = brdffit._losses.floor_of(noisy.values, noisy.mask)
+    by_hand = 0.5 * np.sum(np.log((f + eps) / (noisy.values + eps)) ** 2)
+    assert res.cost == pytest.approx(by_hand, rel=1e-10)
+    with_sigma = brdffit.Measurement(wi=noisy.wi, wo=noisy.wo, values=noisy.values,
+                                     channels=noisy.channels, sigma=0.02 * noisy.values)
+    same = brdffit.fit(with_sigma, "phong", loss="log-floor", pad_to=FIT_PAD_MONO * 2)
+    assert same.cost == pytest.approx(res.cost, rel=1e-12)
+    many = brdffit.fit_many([noisy], "phong", loss="log-floor", pad_to=FIT_PAD_MONO * 2,
+                            starts=4)
+    assert many[0].cost == pytest.approx(res.cost, rel=1e-9)

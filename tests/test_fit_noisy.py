@@ -1,17 +1,18 @@
 """Noisy data: are the reported uncertainties honest? (issue 5, item 2)
 
-For every model, ≥ 30 noisy measurements (shot + read noise, ~2 %, from the simulator) are
-fitted in one batch (``fit_many``: one compiled program per model). The truth must lie
-inside the reported 95 % interval (±1.96 σ) for 90–99 % of the (seed, parameter) pairs:
-neither too wide nor too narrow. A hand-made data set (multiplicative Gaussian noise drawn
-here with numpy) checks the same independently of the simulator. More seeds: ``-m slow``.
+For every model of NOISY_MODELS (every registered one with ``-m slow``), ≥ 30 noisy
+measurements (shot + read noise, ~2 %, from the simulator) are fitted in one batch
+(``fit_many``: one compiled program per model). The truth must lie inside the reported 95 %
+interval (±1.96 σ) for 90–99 % of the (seed, parameter) pairs: neither too wide nor too
+narrow. A hand-made data set (multiplicative Gaussian noise drawn here with numpy) checks the
+same independently of the simulator. More seeds: ``-m slow``.
 """
 
 import numpy as np
 import pytest
 
 import brdffit
-from tests.helpers import COVERAGE_95, FIT_TRUTHS, Z_95
+from tests.helpers import CARD_MODELS, COVERAGE_95, FIT_TRUTHS, Z_95
 
 N = 800
 SEEDS = 30
@@ -19,6 +20,10 @@ SEEDS_SLOW = 200
 PLAN = brdffit.random_pairs(N, seed=11, theta_max_deg=80.0)
 # Only the detector noise: apertures, jitter, calibration, ... would bias the fits.
 NOISY = brdffit.Gonioreflectometer().only("shot-noise", "read-noise")
+# The default suite checks the card's families, a long-tailed lobe and a coat with two
+# exchangeable lobes (suite time); ``-m slow`` checks every registered model (the
+# non-microfacet lobes' own tests check a noisy recovery within 4σ each).
+NOISY_MODELS = CARD_MODELS + ("ggx", "coated-2ggx")
 
 
 def noisy_batch(name: str, n_seeds: int) -> tuple[brdffit.Measurement, np.ndarray, np.ndarray]:
@@ -53,7 +58,7 @@ def check_coverage(name: str, n_seeds: int):
     return results, base, vals, sig
 
 
-@pytest.mark.parametrize("name", list(brdffit.MODELS))
+@pytest.mark.parametrize("name", NOISY_MODELS)
 def test_uncertainties_are_honest(name):
     results, base, vals, sig = check_coverage(name, SEEDS)
     if name == "lambert":

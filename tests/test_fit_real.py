@@ -15,7 +15,7 @@ import pytest
 from scipy.optimize import least_squares
 
 import brdffit
-from tests.helpers import FIT_PAD_MONO, REAL_COST_SLACK, real_file
+from tests.helpers import FIT_PAD_MONO, REAL_COST_SLACK, SCIPY_CHECKED_MODELS, real_file
 
 FILES = [("cornell", "acryl_blue.astm"), ("cornell", "cayman.astm"), ("zemax", "BrownVinyl.bsdf")]
 CORNELL_CHANNEL = "550nm"
@@ -74,7 +74,7 @@ def scipy_best_cost(meas: brdffit.Measurement, name: str) -> float:
     return best
 
 
-@pytest.mark.parametrize("name", list(brdffit.MODELS))
+@pytest.mark.parametrize("name", SCIPY_CHECKED_MODELS)
 def test_real_fit_converges_and_matches_scipy(measurement, name):
     res = brdffit.fit(measurement, name, loss="relative", pad_to=FIT_PAD_MONO)
     assert res.converged, res.message

@@ -6,9 +6,11 @@ import numpy as np
 import pytest
 
 import brdffit as bf
-from tests.helpers import ALBEDO, EXACT, TIGHT, deg
+from brdffit._models.compose import is_isotropic
+from tests.helpers import ALBEDO, EXACT, FIT_TRUTHS, TIGHT, deg
 
-# One representative, energy-conserving parameter set per model.
+# One representative, energy-conserving parameter set per model: the card's six here, the
+# composed families (brdffit/_models/compose.py) from their recovery truths.
 CASES = {
     "lambert": dict(kd=0.6),
     "phong": dict(kd=0.4, ks=0.5, n=40.0),
@@ -17,13 +19,14 @@ CASES = {
     "torrance-sparrow": dict(kd=0.3, ks=0.6, sigma=0.15, eta=1.5),
     "cook-torrance": dict(kd=0.3, ks=0.6, m=0.2, eta=1.5),
 }
+CASES.update({k: v for k, v in FIT_TRUTHS.items() if k not in CASES})
 
 
 def test_registry_has_exactly_the_families():
     assert set(bf.MODELS) == set(CASES)
     for name, cls in bf.MODELS.items():
         assert cls.NAME == name
-        assert [p.name for p in cls.PARAMS] == list(CASES[name])
+        assert sorted(p.name for p in cls.PARAMS) == sorted(CASES[name])
 
 
 @pytest.mark.parametrize("name", list(CASES))
@@ -37,7 +40,8 @@ def test_reciprocity(name):
 @pytest.mark.parametrize("name", list(CASES))
 def test_isotropy(name):
     res = bf.check_isotropy(bf.make_model(name, **CASES[name]))
-    assert res.passed, str(res)
+    # the anisotropic lobes (αx ≠ αy; Ashikhmin–Shirley's ν ≠ ν') must be reported as such
+    assert res.passed == is_isotropic(bf.MODELS[name]), str(res)
 
 
 @pytest.mark.parametrize("name", ["lambert", "phong", "torrance-sparrow", "cook-torrance"])

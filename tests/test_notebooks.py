@@ -27,7 +27,8 @@ from nbclient.exceptions import CellExecutionError
 from tests.helpers import REAL_DATA, REPO
 
 NOTEBOOK_DIR = REPO / "notebooks"
-NOTEBOOKS = ("01_brdf_basics.ipynb", "02_fit_residuals.ipynb", "03_real_measurements.ipynb")
+NOTEBOOKS = ("01_brdf_basics.ipynb", "02_fit_residuals.ipynb", "03_real_measurements.ipynb",
+             "04_model_zoo.ipynb")
 NOTEBOOK_BUDGET_S = 120.0  # the issue: each notebook runs in under two minutes on 2 cores
 # The budget is measured by benchmarks/notebook_time.py (each notebook alone); here the three
 # run concurrently on a machine of unknown speed, so only a hang-sized overrun fails and an
@@ -147,8 +148,8 @@ async def _execute(nb, ksm, env):
 
 
 def _runnable(name) -> bool:
-    """Notebook 03 needs the real measured files beside the repository."""
-    return REAL_DATA.exists() or not name.startswith("03_")
+    """Notebooks 03 and 04 need the real measured files beside the repository."""
+    return REAL_DATA.exists() or not name.startswith(("03_", "04_"))
 
 
 def _kernel_specs(folder) -> KernelSpecManager:

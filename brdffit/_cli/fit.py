@@ -52,11 +52,28 @@ def file_fit_options(measurement, options: dict[str, Any]) -> dict[str, Any]:
     return dict(options)
 
 
+def scale_options(scale: str, albedo: str | None) -> dict[str, Any]:
+    """``scale``/``albedo`` of :func:`brdffit.fit` from ``--scale``/``--albedo`` (exit 2 on a
+    bad value)."""
+    if scale not in ("auto", "free", "known"):
+        fail(f"--scale must be auto, free or known, got {scale!r}")
+    out: dict[str, Any] = {"scale": scale}
+    if albedo is not None:
+        try:
+            values = [float(v) for v in split_list(albedo)]
+        except ValueError:
+            fail(f"--albedo must be a number or comma-separated numbers, got {albedo!r}")
+        if not values or not all(0.0 < v <= 1.0 for v in values):
+            fail(f"--albedo must lie in (0, 1], got {albedo!r}")
+        out["albedo"] = values[0] if len(values) == 1 else values
+    return out
+
+
 def fit_cmd(
     files: Annotated[list[str], typer.Argument(
         help="measurement file, folder or quoted glob (batch)", show_default=False,
         metavar="FILE")],
-    model: str = typer.Option("cook-torrance", "--model", "-m", help=helptext.MODEL),
+    model: str = typer.Option("cook-torrance", "--model", "-m", help=helptext.FIT_MODEL),
     loss: str | None = typer.Option(None, "--loss", help=helptext.LOSS),
     fix: Annotated[list[str] | None, typer.Option("--fix", help=helptext.FIX,
                                                   metavar="NAME=VALUE")] = None,
@@ -70,6 +87,10 @@ def fit_cmd(
     max_steps: int | None = typer.Option(None, "--max-steps", min=1,
                                          help="solver step limit per solve "
                                               "(default {max_steps})"),
+    scale: str = typer.Option("auto", "--scale", help=helptext.SCALE),
+    albedo: str | None = typer.Option(None, "--albedo", help=helptext.ALBEDO,
+                                      metavar="RHO"),
+    criterion: str | None = typer.Option(None, "--criterion", help=helptext.AUTO_CRITERION),
     output: str | None = typer.Option(None, "--output", "-o",
                                       help="write the result JSON here (batch: a folder)"),
     as_json: bool = typer.Option(False, "--json", help="print the JSON to stdout, not the table"),
@@ -80,17 +101,35 @@ def fit_cmd(
 
     Prints the parameters with standard errors and units, the fit quality and status.
     A file of up to {one_off_n} samples finds its starts on all of them; a larger one on a
-    strided subsample (at most {subsample} values), then refines on all data. Exit status 0
-    when the fit converged, 1 when it did not, 2 for bad input.
+    strided subsample (at most {subsample} values), then refines on all data. `--model auto`
+    fits the candidates {auto_models}, ranks them by {auto_criterion} (as `brdffit compare
+    --criterion {auto_criterion}`: cross-validation by incidence angle, with or without σ),
+    prints the ranking, then the best one's fit. Exit status 0 when the fit converged, 1 when
+    it did not, 2 for bad input.
     """
-    cls = model_class(model)
-    fixed = checked_params(cls, parse_assignments(fix, "--fix"), "--fix")
+    auto = model.strip().lower() == "auto"
+    if auto and fix:
+        fail("--fix cannot be used with --model auto (the candidates have different "
+             "parameters)")
+    if criterion is not None and not auto:
+        fail("--criterion ranks the candidates of --model auto (use `brdffit compare` to rank "
+             "other models)")
+    if criterion is not None and criterion.strip().lower() not in ("aic", "bic", "cv"):
+        fail(f"--criterion must be aic, bic or cv, got {criterion!r}")
+    cls = None if auto else model_class(model)
+    fixed = None if auto else checked_params(cls, parse_assignments(fix, "--fix"), "--fix")
     check_max_theta(max_theta)
     paths, batch = expand_inputs(files)
+    if auto and batch:
+        fail("--model auto fits one file (compare the candidates on each file with "
+             "`brdffit fit FILE --model auto`)")
     options = dict(loss=loss, fixed=fixed or None, max_theta=max_theta, per_channel=per_channel,
-                   starts=starts)
+                   starts=starts, **scale_options(scale, albedo))
     if max_steps is not None:
         options["max_steps"] = max_steps
+    if auto:
+        _fit_auto(paths[0], options, criterion, output, as_json, file_format, channels, force)
+        return
     if batch:
         _fit_batch(paths, cls.NAME, options, output, as_json, file_format, channels, force)
         return
@@ -109,6 +148,42 @@ def fit_cmd(
         typer.echo(json_text(data))
     else:
         print_fit(result, str(paths[0]))
+        if out is not None:
+            console.print(f"wrote {out}", highlight=False)
+    if not result.converged:
+        fail(f"the fit did not converge: {escape(result.message)}", EXIT_NOT_CONVERGED)
+
+
+def _fit_auto(path, options, criterion, output, as_json, file_format, channels, force
+              ) -> None:
+    """``fit --model auto``: compare the candidates (``AUTO_MODELS``) by ``criterion``
+    (default ``AUTO_CRITERION``), print the ranking and the best fit; the JSON is the best
+    fit's, with the ranking under ``"model_selection"``."""
+    out = check_output(output, force)
+    measurement = select(read(path, file_format), channels, str(path))
+    enable_compilation_cache()
+    from .._fit import compare
+    from .._fit.selection import AUTO_CRITERION, AUTO_MODELS
+    from .._report import result_json_dict
+
+    options = {k: v for k, v in options.items() if k != "fixed"}
+    with errors(), status(f"fitting {len(AUTO_MODELS)} candidate models to {path.name}"):
+        comparison = compare(measurement, list(AUTO_MODELS), criterion=criterion or
+                             AUTO_CRITERION, **file_fit_options(measurement, options))
+    result = comparison.best
+    selection = comparison.to_dict()
+    selection.pop("results")
+    selection["candidates"] = list(AUTO_MODELS)
+    data = result_json_dict(result, file=str(path))
+    data["model_selection"] = selection
+    if out is not None:
+        write_json(out, data, force)
+    if as_json:
+        typer.echo(json_text(data))
+    else:
+        print_comparison(comparison, str(path))
+        console.print(f"chosen: {result.model_name}", highlight=False)
+        print_fit(result, str(path))
         if out is not None:
             console.print(f"wrote {out}", highlight=False)
     if not result.converged:
@@ -188,22 +263,30 @@ def compare_cmd(
     models: str = typer.Option("phong,torrance-sparrow,cook-torrance", "--models",
                                help="comma-separated model names, from: {models}"),
     loss: str | None = typer.Option(None, "--loss", help=helptext.LOSS),
+    criterion: str | None = typer.Option(None, "--criterion", help=helptext.CRITERION),
     max_theta: float | None = typer.Option(None, "--max-theta", help=helptext.MAX_THETA),
     channels: str | None = typer.Option(None, "--channels", help=helptext.CHANNELS),
+    scale: str = typer.Option("auto", "--scale", help=helptext.SCALE),
+    albedo: str | None = typer.Option(None, "--albedo", help=helptext.ALBEDO,
+                                      metavar="RHO"),
     output: str | None = typer.Option(None, "--output", "-o",
                                       help="write the comparison JSON here"),
     as_json: bool = typer.Option(False, "--json", help="print the JSON to stdout, not the table"),
     file_format: str | None = typer.Option(None, "--format", help=helptext.READ_FORMAT),
     force: bool = typer.Option(False, "--force", help=helptext.FORCE),
 ) -> None:
-    """Fit several models to one file and rank them by AIC (BIC beside it).
+    """Fit several models to one file and rank them by AIC, BIC or cross-validation.
 
-    Each model is fitted as `brdffit fit` fits it. Exit status 0 when the best-ranked fit
-    converged, 1 when none converged, 2 for bad input.
+    Each model is fitted as `brdffit fit` fits it. With cross-validation (the default for a
+    file without σ), each model is also fitted once per fold and predicts the held-out
+    directions: the held-out cost. Exit status 0 when the best-ranked fit converged, 1 when
+    none converged, 2 for bad input.
     """
     names = [model_class(n).NAME for n in (split_list(models) or [])]
     if not names:
         fail("--models needs at least one model name")
+    if criterion is not None and criterion.strip().lower() not in ("aic", "bic", "cv"):
+        fail(f"--criterion must be aic, bic or cv, got {criterion!r}")
     check_max_theta(max_theta)
     out = check_output(output, force)
     measurement = select(read(file, file_format), channels, file)
@@ -211,9 +294,10 @@ def compare_cmd(
     from .._fit import compare
     from .._version import __version__
 
-    options = file_fit_options(measurement, dict(loss=loss, max_theta=max_theta))
+    options = file_fit_options(measurement, dict(loss=loss, max_theta=max_theta,
+                                                 **scale_options(scale, albedo)))
     with errors(), status(f"fitting {len(names)} models to {pathlib.Path(file).name}"):
-        comparison = compare(measurement, names, **options)
+        comparison = compare(measurement, names, criterion=criterion, **options)
     data = comparison.to_dict()
     data["file"] = file
     data["brdffit_version"] = __version__
@@ -249,21 +333,48 @@ def print_fit(result, source: str) -> None:
     )
     state = "[green]converged[/]" if result.converged else "[bold red]did not converge[/]"
     console.print(f"status: {state}: {escape(result.status)}", highlight=False)
+    if result.scale is not None:
+        console.print(escape(result.scale.describe()), highlight=False)
     for w in result.warnings:
         console.print(f"[yellow]warning:[/] {escape(w)}", highlight=False)
 
 
+CRITERION_NAMES = {"aic": "AIC", "bic": "BIC",
+                   "cv": "held-out cost (within one standard error of the lowest: fewer "
+                         "parameters first)"}
+
+
 def print_comparison(comparison, source: str) -> None:
-    """The ranking table of a model comparison."""
-    table = Table(title=f"model comparison on {source} (ranked by AIC)", title_justify="left")
-    for col in ("rank", "model", "params", "cost", "rmse", "reduced χ²", "AIC", "ΔAIC", "BIC",
-                "ΔBIC", "converged"):
+    """The ranking table of a model comparison; with held-out costs (then without the
+    absolute AIC and BIC, which the JSON has), the folds used and the failed or
+    non-converged fold fits."""
+    cv = comparison.held_out is not None
+    title = (f"model comparison on {source} (ranked by "
+             f"{CRITERION_NAMES.get(comparison.criterion, comparison.criterion)})")
+    table = Table(title=escape(title), title_justify="left")
+    cols = (["rank", "model", "params", "cost", "rmse", "reduced χ²"]
+            + (["ΔAIC", "ΔBIC", "held-out cost", "Δ held-out ± se"] if cv
+               else ["AIC", "ΔAIC", "BIC", "ΔBIC"]) + ["converged"])
+    for col in cols:
         table.add_column(col, justify="left" if col == "model" else "right")
+    notes = []
     for r in comparison.rows():
-        table.add_row(
-            str(r["rank"]), r["model"], str(r["n_params"]), f"{r['cost']:.6g}",
-            f"{r['rmse']:.4g}", fmt(r["reduced_chi2"]), f"{r['aic']:.2f}",
-            f"{r['delta_aic']:.2f}", f"{r['bic']:.2f}", f"{r['delta_bic']:.2f}",
-            "yes" if r["converged"] else "[red]no[/]",
-        )
+        cells = [str(r["rank"]), r["model"], str(r["n_params"]), f"{r['cost']:.6g}",
+                 f"{r['rmse']:.4g}", fmt(r["reduced_chi2"])]
+        if cv:
+            delta = ("—" if r["delta_held_out"] is None
+                     else f"{r['delta_held_out']:.4g} ± {r['delta_held_out_se']:.2g}")
+            cells += [f"{r['delta_aic']:.2f}", f"{r['delta_bic']:.2f}",
+                      fmt(r["held_out_cost"]), delta]
+            if r["held_out_note"]:
+                notes.append(f"{r['model']}: {r['held_out_note']}")
+        else:
+            cells += [f"{r['aic']:.2f}", f"{r['delta_aic']:.2f}", f"{r['bic']:.2f}",
+                      f"{r['delta_bic']:.2f}"]
+        cells.append("yes" if r["converged"] else "[red]no[/]")
+        table.add_row(*cells)
     console.print(table)
+    if comparison.folds is not None:
+        console.print(f"held-out cost: {escape(comparison.folds.describe())}", highlight=False)
+    for note in notes:
+        console.print(f"[yellow]note:[/] {escape(note)}", highlight=False)

@@ -2,9 +2,10 @@
 
 A help text names a library value as ``{key}`` (a key of :data:`LOOKUPS`): the default
 number of starts and step limit (``brdffit._fit.defaults``), the models (``brdffit.MODELS``),
-the losses (``brdffit._losses.LOSSES``), the file formats (``brdffit._io.FORMATS``) and the
-acquisition plans (``brdffit._simulate.PLANS``). :class:`LibraryHelpCommand` fills the keys
-in each time it shows a command's help, so the help follows the library.
+the losses (``brdffit._losses.LOSSES``), the file formats (``brdffit._io.FORMATS``), the
+acquisition plans (``brdffit._simulate.PLANS``), and the candidates of ``fit --model auto``
+and the cross-validation blocks (``brdffit._fit.selection``). :class:`LibraryHelpCommand`
+fills the keys in each time it shows a command's help, so the help follows the library.
 
 The lookups run then and only then: the registries import jax (most of a second), which
 ``brdffit --help``, the other commands' help and the commands themselves should not pay
@@ -68,6 +69,24 @@ def _plans() -> str:
     return ", ".join(PLANS)
 
 
+def _auto_models() -> str:
+    from .._fit.selection import AUTO_MODELS
+
+    return ", ".join(AUTO_MODELS)
+
+
+def _auto_criterion() -> str:
+    from .._fit.selection import AUTO_CRITERION
+
+    return AUTO_CRITERION
+
+
+def _n_blocks() -> str:
+    from .._fit.selection import N_BLOCKS
+
+    return str(N_BLOCKS)
+
+
 LOOKUPS: dict[str, Callable[[], str]] = {
     "n_starts": _default("N_STARTS"),
     "max_steps": _default("MAX_STEPS"),
@@ -81,6 +100,9 @@ LOOKUPS: dict[str, Callable[[], str]] = {
     "write_formats": _formats(writable=True),
     "write_suffixes": _write_suffixes,
     "plans": _plans,
+    "auto_models": _auto_models,
+    "n_blocks": _n_blocks,
+    "auto_criterion": _auto_criterion,
 }
 _KEY = re.compile(r"\{(\w+)\}")
 
@@ -117,3 +139,20 @@ CHANNELS = "fit only these channels, comma separated (e.g. r,g,b or 550nm)"
 READ_FORMAT = "input format: {formats} (default: detected from the file)"
 WRITE_FORMAT = "output format: {write_formats} (default: from the extension)"
 FORCE = "overwrite existing outputs"
+SCALE = ("overall scale of the values: free (a signal in arbitrary units: the scale is "
+         "fitted and reported, the BRDF normalised to --albedo), known (f_r in 1/sr), or auto "
+         "(free when the file says its units are unknown, e.g. pab-opto detector current)")
+ALBEDO = ("with a free scale: the directional albedo (0, 1] the fitted BRDF is normalised to "
+          "at the measured incidence (default 1; per channel: V1,V2,V3)")
+FIT_MODEL = ("model name: {models} (see `brdffit models`), or auto: fit the candidates "
+             "{auto_models}, rank them by --criterion, print the ranking and the best one's "
+             "fit (one file only; no --fix)")
+CRITERION = ("ranking criterion: aic, bic, or cv (each model fitted without one incidence "
+             "angle at a time, or one of {n_blocks} blocks of directions when θi is continuous, "
+             "predicts it: the held-out cost; within one standard error of the lowest, fewer "
+             "parameters rank first); default aic when the residuals are in units of σ (a "
+             "file with σ and the chi2 loss), else cv")
+AUTO_CRITERION = ("with --model auto: rank the candidates by aic, bic or cv (as `brdffit "
+                  "compare --criterion`; default {auto_criterion}, with or without σ: on "
+                  "simulated sessions with σ, AIC picks a family nesting the true one, e.g. "
+                  "gtr for ggx, in 25–40 % of them)")

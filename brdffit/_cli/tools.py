@@ -30,22 +30,41 @@ from .fit import print_comparison
 
 
 def models_cmd(
+    names: Annotated[list[str] | None, typer.Argument(
+        help="models to show (registry names or compositions such as 'lambert+ggx+ggx'); "
+             "default: every registered model", show_default=False, metavar="[MODEL]...")] = None,
+    terms: bool = typer.Option(False, "--terms",
+                               help="list the building blocks of composed models instead"),
     as_json: bool = typer.Option(False, "--json", help="print JSON instead of tables"),
 ) -> None:
-    """List the registered reflectance models with their parameters, units and ranges."""
+    """List the reflectance models with their parameters, units and ranges, and the building
+    blocks (diffuse terms, lobes, their options) that compose new ones with '+'."""
     from .._models import MODELS
+    from .._models.terms import TERM_KINDS
 
+    if terms:
+        rows = {k.name: {"kind": k.kind, "options": list(k.options), "summary": k.summary}
+                for k in TERM_KINDS.values()}
+        if as_json:
+            typer.echo(json.dumps(rows, indent=2, ensure_ascii=False))
+            return
+        _print_terms(rows)
+        return
+    classes = {n: model_class(n) for n in names} if names else dict(MODELS)
     if as_json:
         typer.echo(json.dumps({
             name: {"reference": cls.REFERENCE, "reciprocal": cls.RECIPROCAL,
+                   "composition": getattr(cls, "SPEC", None) or None,
                    "params": [{"name": p.name, "unit": p.unit, "range": p.range_text(),
                                "default": p.default, "per_channel": p.per_channel,
                                "description": p.description} for p in cls.PARAMS]}
-            for name, cls in MODELS.items()
+            for name, cls in classes.items()
         }, indent=2, ensure_ascii=False))
         return
-    for name, cls in MODELS.items():
-        table = Table(title=f"{name} — {cls.REFERENCE}", title_justify="left")
+    for name, cls in classes.items():
+        spec = getattr(cls, "SPEC", "")
+        title = f"{name}{f' = {spec}' if spec and spec != name else ''} — {cls.REFERENCE}"
+        table = Table(title=title, title_justify="left")
         for col in ("parameter", "unit", "range", "default", "per channel", "meaning"):
             table.add_column(col)
         for p in cls.PARAMS:
@@ -54,6 +73,20 @@ def models_cmd(
                 "yes" if p.per_channel else "no", p.description,
             )
         console.print(table)
+    if not names:
+        console.print("Compose new models from building blocks with '+' and ':option', e.g. "
+                      "--model 'fresnel-diffuse+ggx:schlick+ggx'; list them with "
+                      "`brdffit models --terms`.", highlight=False)
+
+
+def _print_terms(rows: dict) -> None:
+    table = Table(title="building blocks of composed models (join with '+', options with ':')",
+                  title_justify="left")
+    for col in ("term", "kind", "options", "what it is"):
+        table.add_column(col)
+    for name, r in rows.items():
+        table.add_row(name, r["kind"], ", ".join(r["options"]) or "—", r["summary"])
+    console.print(table)
 
 
 def check_cmd(

@@ -32,7 +32,9 @@ maps between the unconstrained vector u the solver moves and the physical parame
 
 Uncertainties: Cov = s² (JᵀJ)⁻¹ (:mod:`.statistics`). Model selection: AIC = Σr² + 2P and
 BIC = Σr² + P ln n for residuals in units of σ, else (variance profiled out)
-AIC = n ln(Σr²/n) + 2P, BIC = n ln(Σr²/n) + P ln n (Burnham & Anderson 2002, §2.2).
+AIC = n ln(Σr²/n) + 2P, BIC = n ln(Σr²/n) + P ln n (Burnham & Anderson 2002, §2.2); and, the
+default of :func:`compare` without σ, the held-out cost of cross-validation by incidence
+angle (``selection``).
 
 The seam for tests and tools below the public API: :func:`prepare` (a problem from a
 measurement and fit options) and :func:`solve` (one solve of a prepared problem from a start).
@@ -46,6 +48,8 @@ _NAMES = {
     "compare": "api", "fit": "api", "fit_many": "batch", "MAX_STEPS": "defaults",
     "N_STARTS": "defaults", "SOLVERS": "defaults", "SUBSAMPLE": "defaults",
     "Problem": "preparation", "prepare": "preparation", "solve": "seam",
+    "AUTO_MODELS": "selection", "CRITERIA": "selection", "cross_validate": "selection",
+    "make_folds": "selection",
 }
 __all__ = sorted(_NAMES)
 

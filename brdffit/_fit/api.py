@@ -18,6 +18,8 @@ from .defaults import (
 )
 from .preparation import prepare
 from .results import _combine_channels, _result_from, _single_facts
+from .scale import free_scale_for, rescaled, signal_level, with_free_scale
+from .selection import check_criterion, cross_validate, make_folds, rank
 from .single import _run_program, _with_direct_statistics
 
 
@@ -38,6 +40,8 @@ def fit(
     max_steps: int = MAX_STEPS,
     subsample: int = SUBSAMPLE,
     pad_to: int | None = None,
+    scale: str | None = "auto",
+    albedo: float | Sequence[float] | None = None,
 ) -> FitResult:
     """Fit a BRDF model to a measurement by nonlinear least squares.
 
@@ -61,11 +65,21 @@ def fit(
         find them on a strided subsample of N/8 values, at least 1 024 and at most this.
       pad_to: pad the measurement with masked rows to this many samples, so that files of
         different sizes share one compiled program (results are unchanged).
+      scale: ``"free"``: the values are a signal in arbitrary units, s · f_r, with an
+        unknown overall scale s per channel, profiled out of the amplitudes and reported
+        with its error as ``result.scale``; ``"known"``: the values are f_r in 1/sr;
+        ``"auto"`` (default): free when ``measurement.metadata["unknown_scale"]`` (the
+        pab-opto reader sets it). With a free scale, no amplitude (kd, ks) may be fixed.
+      albedo: with a free scale, the directional albedo ρ(θref) ∈ (0, 1] that the reported
+        BRDF is normalised to at the measured incidence θref (default 1: per unit albedo;
+        give the sample's known reflectance to get f_r in 1/sr), one value or one per
+        channel (docs/physics.md P48).
 
     Returns a :class:`brdffit.FitResult`. Bad input raises ``ValueError``; a fit that does
     not converge is a result with ``converged=False`` and a ``message`` saying why.
     """
     t0 = time.perf_counter()
+    free_scale = free_scale_for(measurement, scale, albedo, model, fixed)
     if per_channel and measurement.n_channels > 1:
         if isinstance(model, AbstractBRDF):  # a model instance is a start: sliced per channel
             model, init = type(model), model if init is None else init
@@ -74,14 +88,17 @@ def fit(
                 init=_channel_slice(init, i), starts=starts, max_theta=max_theta,
                 weights=None if weights is None else _weights_slice(weights, i),
                 solver=solver, rtol=rtol, atol=atol, max_steps=max_steps, subsample=subsample,
-                pad_to=pad_to)
+                pad_to=pad_to, scale="free" if free_scale else "known",
+                albedo=None if albedo is None else _albedo_slice(albedo, i))
             for i in range(measurement.n_channels)
         ]
         res = _combine_channels(results, measurement.channels)
         res.wall_time_s = time.perf_counter() - t0
         return res
+    s0 = signal_level(measurement) if free_scale else None  # the fit runs on signal / s0
     prob = prepare(
-        measurement, model, loss=loss, fixed=fixed, init=init, starts=starts,
+        rescaled(measurement, s0) if free_scale else measurement, model, loss=loss,
+        fixed=fixed, init=init, starts=starts,
         max_theta=max_theta, weights=weights, solver=solver, rtol=rtol, atol=atol,
         max_steps=max_steps, subsample=subsample, pad_to=pad_to,
         defer_geometry=None,
@@ -90,7 +107,11 @@ def fit(
     facts = _single_facts(prob)
     # (made numpy arrays once, by _result_from)
     out = _with_direct_statistics(prob, jax.block_until_ready(out))
-    return _result_from(prob, out, time.perf_counter() - t0, facts)
+    result = _result_from(prob, out, time.perf_counter() - t0, facts)
+    if free_scale:
+        result = with_free_scale(result, measurement, s0, albedo)
+        result.wall_time_s = time.perf_counter() - t0
+    return result
 
 
 def _channel_slice(values, i):
@@ -106,23 +127,52 @@ def _weights_slice(w, i):
     return w[:, i] if w.ndim == 2 else w
 
 
+def _albedo_slice(albedo, i):
+    a = np.ravel(np.asarray(albedo, dtype=float))
+    return float(a[i] if a.size > 1 else a[0])
+
+
 def compare(
     measurement: Measurement,
     models: Sequence[str | AbstractBRDF] | None = None,
+    *,
+    criterion: str | None = None,
+    folds: Any = None,
     **options,
 ) -> ComparisonResult:
-    """Fit several models to one measurement and rank them by AIC (BIC shown beside it).
+    """Fit several models to one measurement and rank them by a model-selection criterion.
 
     ``models`` defaults to every registered model; ``options`` are those of :func:`fit`
-    (the same loss is used for all, so the criteria are comparable). Converged fits rank
-    before non-converged ones.
+    (the same loss is used for all, so the criteria are comparable).
+
+    ``criterion``: ``"aic"``, ``"bic"`` or ``"cv"`` (cross-validation: each model's
+    held-out cost, ½ Σ r² of the loss over every fitted value predicted by a fit to the
+    other folds; see :mod:`brdffit._fit.selection`). Default: ``"aic"`` when the residuals
+    are in units of σ (a measurement with σ, loss ``chi2``), else ``"cv"``: without σ the
+    information criteria rest on i.i.d. Gaussian residuals of the loss, which BRDF data do
+    not have. ``folds`` (cv only): as :func:`brdffit._fit.selection.make_folds` — default
+    one fold per incidence angle when the measurement has at least three, else five blocks
+    of directions by θi. AIC and BIC are reported whatever the criterion; the held-out
+    costs only when it is ``"cv"``.
+
+    Ranked lowest first, converged fits before non-converged ones (for ``"cv"``, models
+    with a complete held-out cost before those with a failed fold).
     """
     from .._models import MODELS
 
     models = list(MODELS) if models is None else list(models)
     if not models:
         raise ValueError("compare needs at least one model")
+    criterion = check_criterion(criterion, measurement, options.get("loss"))
+    fold_set = None
+    if criterion == "cv":
+        fold_set = make_folds(measurement, options.get("loss"), options.get("max_theta"), folds)
+    elif folds is not None:
+        raise ValueError(f"folds are for criterion='cv', not '{criterion}'")
     results = [fit(measurement, m, **options) for m in models]
-    results.sort(key=lambda r: (not r.converged, r.aic))
-    return ComparisonResult(results=results, criterion="aic")
-
+    held = None
+    if fold_set is not None:
+        held = [cross_validate(fit, measurement, m, fold_set, **options) for m in models]
+    results, held = rank(results, held, criterion)
+    return ComparisonResult(results=results, criterion=criterion,
+                            held_out=None if fold_set is None else held, folds=fold_set)

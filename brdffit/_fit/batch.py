@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._losses import floor_of
 from .._measurement import Measurement
 from .._models import AbstractBRDF, suggest
 from .._result import FitResult
@@ -29,6 +30,7 @@ from .problem import (
 )
 from .program import _best_start, _finish, _program_body, _start_points
 from .results import _results_from
+from .scale import free_scale_for, rescaled, signal_level, with_free_scale
 from .solver import _solve_pool
 from .start import (
     _exact_quadratic,
@@ -184,6 +186,7 @@ def fit_many(
     options = dict(options)  # the caller's dict is never changed; every group reads it whole
     if options.pop("per_channel", False):
         raise ValueError("fit_many does not take per_channel=True; split channels first")
+    scale, albedo = options.pop("scale", "auto"), options.pop("albedo", None)
     unknown = set(options) - FIT_OPTIONS
     if unknown:
         k = sorted(unknown)[0]
@@ -198,7 +201,8 @@ def fit_many(
         if values is None:
             from .api import fit
 
-            return [fit(m, model, weights=weights, pad_to=pad_to, **options)]
+            return [fit(m, model, weights=weights, pad_to=pad_to, scale=scale, albedo=albedo,
+                        **options)]
         vals = np.asarray(values, dtype=float)
         if vals.ndim == 2:
             vals = vals[..., None]
@@ -208,6 +212,11 @@ def fit_many(
                 f"measurement's geometry, got {np.shape(values)}"
             )
         sig = None if sigma is None else np.broadcast_to(np.asarray(sigma, float), vals.shape)
+        free = free_scale_for(m, scale, albedo, model, options.get("fixed"))
+        if free:  # each item's level, as fit takes it (see .scale)
+            s0 = np.stack([signal_level(dataclasses.replace(m, values=v)) for v in vals])
+            vals = vals / s0[:, None, :]
+            sig = None if sig is None else sig / s0[:, None, :]
         if isinstance(weights, (list, tuple)):
             raise ValueError("weights of a stacked batch are one array shared by every item")
         n_orig = m.n_samples
@@ -218,8 +227,11 @@ def fit_many(
             vals = np.concatenate([vals, np.ones((vals.shape[0], k, vals.shape[2]))], axis=1)
             sig = None if sig is None else np.concatenate(
                 [sig, np.ones((sig.shape[0], k, sig.shape[2]))], axis=1)
-        return _fit_batch([m], vals, sig, model, True, chunk_size, lanes, options,
-                          weights=[weights], n_orig=[n_orig], workers=workers)
+        res = _fit_batch([m], vals, sig, model, True, chunk_size, lanes, options,
+                         weights=[weights], n_orig=[n_orig], workers=workers)
+        if free:
+            res = [with_free_scale(r, measurements, s0[i], albedo) for i, r in enumerate(res)]
+        return res
     ms = list(measurements)
     if not ms:
         return []
@@ -234,6 +246,12 @@ def fit_many(
     else:
         item_weights = [weights] * len(ms)
     n_orig = [m.n_samples for m in ms]
+    # items of unknown scale: fitted divided by their level, the scale profiled out after
+    fixed = options.get("fixed")
+    levels = [signal_level(m) if free_scale_for(m, scale, albedo, model, fixed) else None
+              for m in ms]
+    originals = list(ms)
+    ms = [m if s0 is None else rescaled(m, s0) for m, s0 in zip(ms, levels, strict=True)]
     if pad_to is not None:
         ms = [_pad(m, int(pad_to)) if int(pad_to) > m.n_samples else m for m in ms]
         item_weights = [_padded_weights(w, int(pad_to)) for w in item_weights]
@@ -255,7 +273,8 @@ def fit_many(
                          masks=masks, weights=[item_weights[i] for i in idx],
                          n_orig=[n_orig[i] for i in idx], workers=workers)
         for i, r in zip(idx, res, strict=True):
-            out[i] = r
+            out[i] = r if levels[i] is None else with_free_scale(r, originals[i], levels[i],
+                                                                 albedo)
     return out  # type: ignore[return-value]
 
 
@@ -349,8 +368,10 @@ def _fit_batch(ms: list[Measurement], vals, sig, model, shared, chunk, lanes, op
             for i, m in enumerate(ms)])
     batched = {
         "y": jnp.asarray(np.where(item_masks, vals, 1.0)),
-        "sigma": jnp.asarray(np.where(item_masks, sig, 1.0) if sig is not None
-                             else np.ones_like(vals)),
+        "sigma": jnp.asarray(
+            np.stack([np.broadcast_to(floor_of(v, k), v.shape) for v, k in zip(
+                vals, item_masks, strict=True)]) if prob.loss.floored  # the ε, as prepare
+            else np.where(item_masks, sig, 1.0) if sig is not None else np.ones_like(vals)),
         "weight": jnp.asarray(w),
         "mask": jnp.asarray(item_masks),
     }

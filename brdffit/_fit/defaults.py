@@ -62,6 +62,9 @@ CORRELATION_PAIRS_NAMED = 4  # the strongest pairs a warning names (spectral fit
 # A final cost above its start's by more than this (relative, well above rounding of a sum
 # over 10⁶ values): the solve made the fit worse, a solver failure.
 COST_INCREASE_RTOL = 1e-9
+# ... and by more than this absolute cost: below it both costs are round-off (a noise-free
+# fit at its exact optimum, RMS residual ~1e-11), where the order of two costs means nothing
+COST_INCREASE_ATOL = 1e-18
 # Systematic residuals (diagnostics.systematic_residuals): each angle's range cut into this
 # many equal bins; a bin is tested with at least RESIDUAL_BIN_MIN values.
 RESIDUAL_BINS = 6

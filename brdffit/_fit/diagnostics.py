@@ -20,6 +20,7 @@ import numpy as np
 from .defaults import (
     CORRELATION_MAX,
     CORRELATION_PAIRS_NAMED,
+    COST_INCREASE_ATOL,
     COST_INCREASE_RTOL,
     RESIDUAL_ALPHA,
     RESIDUAL_BIN_MIN,
@@ -64,11 +65,12 @@ def strong_correlations(corr: np.ndarray, labels: list[str]) -> list[list[str]]:
 def cost_increases(cost: np.ndarray, cost_start: np.ndarray) -> list[list[str]]:
     """For each fit of a batch, a sentence when its final cost (B,) exceeds ``cost_start``
     (B,), the cost of the start its final solve came from on the same data, by more than
-    the relative ``COST_INCREASE_RTOL``: the solver made the fit worse than its start."""
+    the relative ``COST_INCREASE_RTOL`` (plus the round-off floor ``COST_INCREASE_ATOL``):
+    the solver made the fit worse than its start."""
     cost = np.asarray(cost, dtype=float)
     cost_start = np.asarray(cost_start, dtype=float)
     with np.errstate(invalid="ignore"):
-        worse = cost > cost_start * (1.0 + COST_INCREASE_RTOL)
+        worse = cost > cost_start * (1.0 + COST_INCREASE_RTOL) + COST_INCREASE_ATOL
     out: list[list[str]] = [[] for _ in range(cost.shape[0])]
     for i in np.flatnonzero(worse):
         out[i].append(

@@ -11,7 +11,7 @@ import numpy as np
 from jaxtyping import Array
 
 from .._host import aligned, aligned_copy, aligned_ones, aligned_where
-from .._losses import Loss, get_loss
+from .._losses import Loss, floor_of, get_loss
 from .._measurement import Measurement
 from .._models import AbstractBRDF, channel_value, check_names, model_class, suggest
 from .._result import FitResult
@@ -285,7 +285,8 @@ def prepare(
     wi, wo, y_d, sigma_d, cos_i_d, w_d, mask_d, rows_d = (
         aligned(measurement.wi), aligned(measurement.wo),
         aligned(y) if all_valid else aligned_where(mask, y, 1.0),
-        aligned_ones(y.shape) if sigma is None
+        aligned(np.broadcast_to(floor_of(y, mask), y.shape)) if loss_obj.floored
+        else aligned_ones(y.shape) if sigma is None
         else aligned(sigma) if all_valid else aligned_where(mask, sigma, 1.0),
         cos_i, w, mask, rows)
     # Deferred: the fit program computes it (one compiled program less; small data only).

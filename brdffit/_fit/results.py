@@ -9,6 +9,7 @@ import numpy as np
 
 from .._models import AbstractBRDF, ChannelStack
 from .._result import NOTE, Deferred, FitResult
+from .._scale import ScaleFactor
 from .defaults import (
     GRAZING_DEG,
     GRAZING_MIN,
@@ -22,6 +23,7 @@ from .diagnostics import (
     strong_correlations,
     systematic_residuals,
 )
+from .exchange import in_canonical_order
 from .preparation import Problem
 from .problem import (
     _Config,
@@ -219,6 +221,7 @@ def _results_from(prob: Problem, out: dict, wall: float, masks, ys, sigmas, cos_
     the program (:func:`_statistics`); the rest is computed for the whole batch at once;
     each result's model is built on first use (:class:`Deferred`)."""
     cfg = prob.cfg
+    out = in_canonical_order(cfg, out)  # identical lobes narrowest first
     b = masks.shape[0]
     if facts is None:
         facts = _data_facts(prob, masks, cos_i, cos_o)
@@ -350,5 +353,17 @@ def _combine_channels(results: list[FitResult], channels: tuple[str, ...]) -> Fi
                for k in results[0].fixed},
         n_steps_start=max(r.n_steps_start for r in results), solver=results[0].solver,
         n_starts=results[0].n_starts, per_channel=True, warnings=warnings,
+        scale=_stack_scales([r.scale for r in results]),
     )
+
+
+def _stack_scales(scales: list) -> ScaleFactor | None:
+    """The per-channel fits' scale factors as one (None when the values are f_r)."""
+    if scales[0] is None:
+        return None
+    return ScaleFactor(
+        value=np.concatenate([s.value for s in scales]),
+        stderr=np.concatenate([s.stderr for s in scales]), units=scales[0].units,
+        theta_ref_deg=scales[0].theta_ref_deg,
+        albedo=np.concatenate([s.albedo for s in scales]))
 

@@ -13,7 +13,7 @@ from .registry import (
     model_class,
     suggest,
 )
-from .stack import ChannelStack, rebuild_model
+from .stack import ChannelStack, ScaledBRDF, rebuild_model
 
 __all__ = [
     "MODELS",
@@ -26,6 +26,7 @@ __all__ = [
     "Lambert",
     "Phong",
     "PhongClassic",
+    "ScaledBRDF",
     "TorranceSparrow",
     "channel_value",
     "check_names",

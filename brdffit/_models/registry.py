@@ -1,37 +1,52 @@
 """The model registry: name → BRDF class, :func:`make_model`, and the one validation path of
 parameter values (:func:`check_params`) that the fit engine and the command line use too."""
 
-import difflib
 from collections.abc import Mapping
 
 import numpy as np
 
 from .._constraints import Param
 from .base import AbstractBRDF
+from .compose import compose
 from .lambert import Lambert
+from .lobes_other import COMBINATIONS as OTHER_COMBINATIONS
 from .microfacet import CookTorrance, TorranceSparrow
 from .phong import BlinnPhong, Phong, PhongClassic
+from .terms import TERM_KINDS, suggest
 
 MODELS: dict[str, type[AbstractBRDF]] = {
     cls.NAME: cls
     for cls in (Lambert, Phong, PhongClassic, BlinnPhong, TorranceSparrow, CookTorrance)
 }
-
-
-def suggest(name: str, options) -> str:
-    """' (did you mean 'x'?)' for the closest option, or ''."""
-    close = difflib.get_close_matches(name, list(options), n=1, cutoff=0.5)
-    return f" (did you mean '{close[0]}'?)" if close else ""
+# Named combinations of the composed models' building blocks (brdffit._models.terms): the
+# families that fit real materials (GGX's long tail, a coat's Fresnel-transmitted diffuse).
+COMBINATIONS: dict[str, str] = {
+    "ggx": "lambert+ggx",
+    "beckmann": "lambert+beckmann",
+    "gtr": "lambert+gtr",
+    "ggx-aniso": "lambert+ggx-aniso",
+    "beckmann-aniso": "lambert+beckmann-aniso",
+    "oren-nayar": "oren-nayar",
+    "oren-nayar-ggx": "oren-nayar+ggx",
+    "coated-ggx": "fresnel-diffuse+ggx",
+    "coated-2ggx": "fresnel-diffuse+ggx+ggx",
+}
+COMBINATIONS.update(OTHER_COMBINATIONS)
+MODELS.update({name: compose(spec, name) for name, spec in COMBINATIONS.items()})
 
 
 def model_class(name: str) -> type[AbstractBRDF]:
     """The registered class for ``name``; a clear ``ValueError`` for unknown names."""
     key = name.strip().lower().replace("_", "-")
-    if key not in MODELS:
-        raise ValueError(
-            f"unknown model '{name}'{suggest(key, MODELS)}; known models: {', '.join(MODELS)}"
-        )
-    return MODELS[key]
+    if key in MODELS:
+        return MODELS[key]
+    if "+" in key or ":" in key or key in TERM_KINDS:
+        return compose(key)  # a composition of building blocks (ValueError when malformed)
+    raise ValueError(
+        f"unknown model '{name}'{suggest(key, list(MODELS) + list(TERM_KINDS))}; known "
+        f"models: {', '.join(MODELS)}; or compose terms with '+' (e.g. 'lambert+ggx+ggx'), "
+        f"from: {', '.join(TERM_KINDS)}"
+    )
 
 
 def check_names(cls: type[AbstractBRDF], names, what: str | None = None) -> None:

@@ -46,3 +46,21 @@ def rebuild_model(name: str, params: dict, n_channels: int, per_channel: bool = 
             for c in range(n_channels)
         ))
     return make_model(name, **params)
+
+
+class ScaledBRDF(eqx.Module):
+    """A BRDF times a per-channel factor: the *signal* model of a measurement in arbitrary
+    units, s · f_r(ωi, ωo) (:attr:`brdffit.FitResult.signal_model`)."""
+
+    brdf: eqx.Module
+    scale: Array
+
+    @property
+    def NAME(self) -> str:
+        return self.brdf.NAME
+
+    def evaluate(self, g: Geometry) -> Array:
+        return self.scale * self.brdf.evaluate(g)
+
+    def __call__(self, wi, wo) -> Array:
+        return self.evaluate(geometry(wi, wo))
