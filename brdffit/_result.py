@@ -88,8 +88,8 @@ class FitResult:
       model_name: its registry name, e.g. ``"cook-torrance"``.
       params: name → float, or a numpy array (C,) for per-channel parameters (fixed ones
         included).
-      stderr: same layout; 1-σ standard errors from the Jacobian at the optimum (0 for fixed
-        parameters, ``inf`` where the data cannot determine a parameter).
+      stderr: same layout; 1-σ standard errors by the estimator named in ``errors`` (0 for
+        fixed parameters, ``inf`` where the data cannot determine a parameter).
       covariance, correlation: (P, P) over the free flat parameters, in ``param_labels`` order.
       param_labels: P labels, ``"kd"`` or ``"kd[r]"`` per channel.
       cost: ½ Σ r² of the chosen loss; rmse: √(Σ r² / n_samples) (loss units).
@@ -114,6 +114,12 @@ class FitResult:
         (:class:`brdffit.ScaleFactor`): ``model`` and ``params`` are then the BRDF in 1/sr
         normalised to the stated albedo, and the signal is s · f_r (:attr:`signal_model`);
         None when the values are f_r in 1/sr.
+      errors: the estimator that produced ``stderr``, ``covariance`` and ``correlation``:
+        ``"classic"`` (s² (JᵀJ)⁻¹), ``"sandwich"``, ``"cluster"``, ``"jackknife"`` or
+        ``"bootstrap"`` (:func:`brdffit.fit`'s ``errors``; docs/physics.md P53–P57).
+      errors_detail: how: "reason" (why the default chose it), "clusters" and "grouping",
+        "correction" and "factor" (small-sample factor), "resamples", "failed" (refits
+        left out) and "seed" (bootstrap); empty for classic errors chosen explicitly.
     """
 
     model: Any = _DeferredField()
@@ -145,6 +151,8 @@ class FitResult:
     per_channel: bool = False
     warnings: list[str] = dataclasses.field(default_factory=list)
     scale: ScaleFactor | None = None
+    errors: str = "classic"
+    errors_detail: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     @property
     def signal_model(self) -> Any:
@@ -163,6 +171,30 @@ class FitResult:
         if self.warnings and self.message.endswith(tail):
             return self.message[: -len(tail)]
         return self.message
+
+    def describe_errors(self) -> str:
+        """One line: which estimator gave the standard errors, and how (or why)."""
+        d = self.errors_detail
+        text = {
+            "classic": "classic s²(JᵀJ)⁻¹ (model and noise taken as true)",
+            "sandwich": "sandwich (heteroscedasticity-robust)",
+            "cluster": "cluster-robust sandwich",
+            "jackknife": "leave-one-cluster-out jackknife",
+            "bootstrap": "cluster bootstrap",
+        }.get(self.errors, self.errors)
+        how = []
+        if "clusters" in d:
+            how.append(f"{d['clusters']} clusters by {d.get('grouping', '?')}")
+        if "correction" in d:
+            how.append(f"{d['correction'].split(':')[0]} correction")
+        if "resamples" in d:
+            how.append(f"{d['resamples']} refits" + (f", seed {d['seed']}" if "seed" in d
+                                                      else "")
+                       + (f", {d['failed']} failed" if d.get("failed") else ""))
+        line = f"errors: {text}" + (f" ({'; '.join(how)})" if how else "")
+        if "reason" in d:
+            line += f"; {d['reason']}"
+        return line
 
     # -- presentation ---------------------------------------------------------------------
     def summary(self) -> str:
@@ -183,6 +215,7 @@ class FitResult:
             f"AIC {self.aic:.6g}, BIC {self.bic:.6g}, {self.n_samples} values, "
             f"{self.n_params} free parameters, {self.n_steps} steps, {self.wall_time_s:.3g} s"
         )
+        lines.append(f"  {self.describe_errors()}")
         if self.scale is not None:
             lines.append(f"  {self.scale.describe()}")
         lines += [f"  warning: {w}" for w in self.warnings]
@@ -210,6 +243,8 @@ class FitResult:
         d["channels"] = list(self.channels)
         d["fixed"] = self.fixed
         d["warnings"] = list(self.warnings)
+        d["errors"] = self.errors
+        d["errors_detail"] = dict(self.errors_detail)
         if self.scale is not None:
             d["scale"] = self.scale.to_dict()
         return _to_jsonable(d)
@@ -247,6 +282,12 @@ class FitResult:
             raise ValueError("fit result JSON: 'warnings' must be a list of strings, got "
                              f"{warnings!r}")
 
+        errors = d.get("errors", "classic")  # results written by older versions: classic
+        detail = _from_jsonable(d.get("errors_detail", {}))
+        if not isinstance(errors, str) or not isinstance(detail, dict):
+            raise ValueError("fit result JSON: 'errors' must be a string and 'errors_detail' "
+                             f"an object, got {errors!r} and {detail!r}")
+
         return cls(
             model=model, model_name=d["model_name"], params=params, stderr=stderr,
             covariance=matrix("covariance"), correlation=matrix("correlation"),
@@ -264,6 +305,7 @@ class FitResult:
             warnings=list(warnings),
             scale=None if d.get("scale") is None else ScaleFactor.from_dict(
                 _from_jsonable(d["scale"])),
+            errors=errors, errors_detail=detail,
         )
 
     @classmethod

@@ -18,7 +18,9 @@ NOISY = brdffit.Gonioreflectometer().only("shot-noise", "read-noise")
 def result():
     truth = brdffit.make_model("phong", **FIT_TRUTHS["phong"])
     meas = brdffit.simulate(truth, PLAN, NOISY, seed=7)
-    return meas, brdffit.fit(meas, "phong", loss="relative", pad_to=FIT_PAD_MONO)
+    # classic errors: the covariance checked below is s²(JᵀJ)⁻¹ (the default here is robust)
+    return meas, brdffit.fit(meas, "phong", loss="relative", pad_to=FIT_PAD_MONO,
+                             errors="classic")
 
 
 def test_statistics_follow_their_definitions(result):
@@ -143,7 +145,7 @@ def test_single_fit_at_a_bound_gets_the_direct_jacobian(monkeypatch):
         return real(*a)
 
     monkeypatch.setattr(single, "_direct_statistics_jit", counted)
-    r = brdffit.fit(meas, "cook-torrance", loss="absolute")
+    r = brdffit.fit(meas, "cook-torrance", loss="absolute", errors="classic")
     assert calls == [1]  # the solver's JᵀJ was not usable: evaluated directly
     assert r.params["kd"] < 1e-6 and "kd is at its lower bound" in r.message
     assert np.all(np.isfinite(r.covariance))

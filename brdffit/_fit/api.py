@@ -16,6 +16,7 @@ from .defaults import (
     RTOL,
     SUBSAMPLE,
 )
+from .errors import check_error_options, estimate
 from .preparation import prepare
 from .results import _combine_channels, _result_from, _single_facts
 from .scale import free_scale_for, rescaled, signal_level, with_free_scale
@@ -42,6 +43,10 @@ def fit(
     pad_to: int | None = None,
     scale: str | None = "auto",
     albedo: float | Sequence[float] | None = None,
+    errors: str | None = None,
+    groups: np.ndarray | Sequence | None = None,
+    resamples: int | None = None,
+    seed: int | None = None,
 ) -> FitResult:
     """Fit a BRDF model to a measurement by nonlinear least squares.
 
@@ -74,12 +79,29 @@ def fit(
         BRDF is normalised to at the measured incidence θref (default 1: per unit albedo;
         give the sample's known reflectance to get f_r in 1/sr), one value or one per
         channel (docs/physics.md P48).
+      errors: the estimator of the standard errors and covariance (docs/physics.md
+        P53–P57; ``result.errors`` names it, ``result.errors_detail`` says how):
+        ``"classic"`` s² (JᵀJ)⁻¹; ``"sandwich"`` the heteroscedasticity-robust (JᵀJ)⁻¹
+        Jᵀdiag(r²)J (JᵀJ)⁻¹ (HC1); ``"cluster"`` its cluster-robust form over ``groups``
+        (CR1 correction G/(G−1)·(n−1)/(n−P)); ``"jackknife"`` leave-one-cluster-out refits;
+        ``"bootstrap"`` refits to ``resamples`` cluster resamples drawn with ``seed``.
+        Default (None): ``"classic"`` when the measurement has σ, the loss is ``chi2``, χ²
+        is consistent with n − P degrees of freedom and no systematic residuals are
+        warned; otherwise ``"cluster"`` (``"sandwich"`` with fewer than 5 clusters): real
+        residuals are correlated within an incidence direction, and classic errors then
+        understate the spread of the parameters by factors of several.
+      groups: one cluster label per sample (N,) (e.g. the file a sample came from); default:
+        the samples' incidence directions.
+      resamples, seed: the bootstrap's number of refits (default 200) and random seed
+        (default 0; the same seed gives the same errors to the bit).
 
     Returns a :class:`brdffit.FitResult`. Bad input raises ``ValueError``; a fit that does
     not converge is a result with ``converged=False`` and a ``message`` saying why.
     """
     t0 = time.perf_counter()
     free_scale = free_scale_for(measurement, scale, albedo, model, fixed)
+    err = check_error_options(errors, groups, resamples, seed, measurement.n_samples
+                              if isinstance(measurement, Measurement) else 0)
     if per_channel and measurement.n_channels > 1:
         if isinstance(model, AbstractBRDF):  # a model instance is a start: sliced per channel
             model, init = type(model), model if init is None else init
@@ -89,15 +111,17 @@ def fit(
                 weights=None if weights is None else _weights_slice(weights, i),
                 solver=solver, rtol=rtol, atol=atol, max_steps=max_steps, subsample=subsample,
                 pad_to=pad_to, scale="free" if free_scale else "known",
-                albedo=None if albedo is None else _albedo_slice(albedo, i))
+                albedo=None if albedo is None else _albedo_slice(albedo, i),
+                errors=errors, groups=groups, resamples=resamples, seed=seed)
             for i in range(measurement.n_channels)
         ]
         res = _combine_channels(results, measurement.channels)
         res.wall_time_s = time.perf_counter() - t0
         return res
     s0 = signal_level(measurement) if free_scale else None  # the fit runs on signal / s0
+    seen = rescaled(measurement, s0) if free_scale else measurement
     prob = prepare(
-        rescaled(measurement, s0) if free_scale else measurement, model, loss=loss,
+        seen, model, loss=loss,
         fixed=fixed, init=init, starts=starts,
         max_theta=max_theta, weights=weights, solver=solver, rtol=rtol, atol=atol,
         max_steps=max_steps, subsample=subsample, pad_to=pad_to,
@@ -108,9 +132,14 @@ def fit(
     # (made numpy arrays once, by _result_from)
     out = _with_direct_statistics(prob, jax.block_until_ready(out))
     result = _result_from(prob, out, time.perf_counter() - t0, facts)
+    # the errors on the data as the fit saw them (a free scale's delta method follows)
+    result = estimate(seen, prob, out, result, {
+        "loss": prob.loss.name, "fixed": fixed, "max_theta": max_theta, "weights": weights,
+        "solver": solver, "rtol": rtol, "atol": atol, "max_steps": max_steps,
+        "subsample": subsample, "pad_to": pad_to}, err)
     if free_scale:
         result = with_free_scale(result, measurement, s0, albedo)
-        result.wall_time_s = time.perf_counter() - t0
+    result.wall_time_s = time.perf_counter() - t0
     return result
 
 
@@ -143,7 +172,8 @@ def compare(
     """Fit several models to one measurement and rank them by a model-selection criterion.
 
     ``models`` defaults to every registered model; ``options`` are those of :func:`fit`
-    (the same loss is used for all, so the criteria are comparable).
+    (the same loss is used for all, so the criteria are comparable; ``errors`` applies to
+    each model's fit, the cross-validation folds' fits keep classic errors).
 
     ``criterion``: ``"aic"``, ``"bic"`` or ``"cv"`` (cross-validation: each model's
     held-out cost, ½ Σ r² of the loss over every fitted value predicted by a fit to the
@@ -172,7 +202,9 @@ def compare(
     results = [fit(measurement, m, **options) for m in models]
     held = None
     if fold_set is not None:
-        held = [cross_validate(fit, measurement, m, fold_set, **options) for m in models]
+        # the folds' fits need no error estimate (only their held-out costs are used)
+        cv_options = options | {"errors": "classic"}
+        held = [cross_validate(fit, measurement, m, fold_set, **cv_options) for m in models]
     results, held = rank(results, held, criterion)
     return ComparisonResult(results=results, criterion=criterion,
                             held_out=None if fold_set is None else held, folds=fold_set)

@@ -164,7 +164,9 @@ def fit_many(
     best point of the start grid) rather than fit's 4, for throughput — pass ``starts=4``
     for fit's behaviour; ``weights`` is either one array shared by every item ((N,) or
     (N, C)) or a list of one such array per item; ``pad_to`` pads every item to that many
-    samples, so that measurements of different sizes share one compiled program.
+    samples, so that measurements of different sizes share one compiled program. The
+    standard errors are the classic ones (``errors="classic"``, the only estimator fit_many
+    takes), whatever :func:`fit`'s default would choose for an item.
 
     Items whose starts run on all their samples (at most ``subsample`` values, the
     per-texel case) are solved in a pool of ``lanes`` vectorised solves: a lane that
@@ -186,6 +188,15 @@ def fit_many(
     options = dict(options)  # the caller's dict is never changed; every group reads it whole
     if options.pop("per_channel", False):
         raise ValueError("fit_many does not take per_channel=True; split channels first")
+    errors = options.pop("errors", None)
+    if errors is not None and str(errors).strip().lower() != "classic":
+        raise ValueError(f"fit_many reports classic errors only (errors='classic'), got "
+                         f"errors={errors!r}: fit a measurement with fit(..., errors=...) for "
+                         "robust or resampled errors")
+    for k in ("groups", "resamples", "seed"):
+        if options.pop(k, None) is not None:
+            raise ValueError(f"fit_many does not take {k}=...: it belongs to fit's robust and "
+                             "resampled errors")
     scale, albedo = options.pop("scale", "auto"), options.pop("albedo", None)
     unknown = set(options) - FIT_OPTIONS
     if unknown:
@@ -196,13 +207,10 @@ def fit_many(
         options["starts"] = BATCH_STARTS
     pad_to = options.pop("pad_to", None)
     weights = options.pop("weights", None)
+    if isinstance(measurements, Measurement) and values is None:
+        measurements = [measurements]  # one measurement: a batch of one
     if isinstance(measurements, Measurement):
         m = measurements
-        if values is None:
-            from .api import fit
-
-            return [fit(m, model, weights=weights, pad_to=pad_to, scale=scale, albedo=albedo,
-                        **options)]
         vals = np.asarray(values, dtype=float)
         if vals.ndim == 2:
             vals = vals[..., None]
@@ -359,13 +367,15 @@ def _fit_batch(ms: list[Measurement], vals, sig, model, shared, chunk, lanes, op
         raise ValueError(f"batch item {i} has only {n_items[i]} valid values to fit")
     # Each item's weights as fit would build them (given, or its own solid angles for ngan).
     n = vals.shape[1]
-    if shared:
+    # per-item weights (a list of several arrays) are kept even when the geometry is shared
+    own = len(weights) == b and any(w is not weights[0] for w in weights[1:])
+    if shared and not own:
         w = np.broadcast_to(prob.data.weight, vals.shape)
     else:
         w = np.stack([
             sample_weights(weights[i], m.metadata, prob.loss, n, n_orig[i], vals.shape[1:],
                            item_masks[i])
-            for i, m in enumerate(ms)])
+            for i, m in ((i, ms[i] if len(ms) == b else first) for i in range(b))])
     batched = {
         "y": jnp.asarray(np.where(item_masks, vals, 1.0)),
         "sigma": jnp.asarray(

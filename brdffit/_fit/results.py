@@ -354,7 +354,20 @@ def _combine_channels(results: list[FitResult], channels: tuple[str, ...]) -> Fi
         n_steps_start=max(r.n_steps_start for r in results), solver=results[0].solver,
         n_starts=results[0].n_starts, per_channel=True, warnings=warnings,
         scale=_stack_scales([r.scale for r in results]),
+        **_channel_errors(results, channels),
     )
+
+
+def _channel_errors(results: list[FitResult], channels: tuple[str, ...]) -> dict:
+    """``errors``/``errors_detail`` of per-channel fits: the estimator they share (or
+    "mixed"), each channel's detail under its name when they differ."""
+    kinds = {r.errors for r in results}
+    if len(kinds) == 1 and all(r.errors_detail == results[0].errors_detail for r in results):
+        return {"errors": results[0].errors, "errors_detail": dict(results[0].errors_detail)}
+    return {"errors": kinds.pop() if len(kinds) == 1 else "mixed",
+            "errors_detail": {"per_channel": {ch: {"errors": r.errors, **r.errors_detail}
+                                              for r, ch in zip(results, channels,
+                                                               strict=True)}}}
 
 
 def _stack_scales(scales: list) -> ScaleFactor | None:
