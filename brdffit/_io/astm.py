@@ -25,23 +25,26 @@ back the stored header, sets ``NUM_POINTS``/``VARS``, writes every float with ``
 masked cannot be represented and is an error.
 """
 
+import io
 import re
 
 import numpy as np
 
-from .._geometry import direction_to_spherical_portable, spherical_to_direction_np
+from .._geometry import spherical_to_direction_np
 from .._measurement import Measurement
+from ._angles import spherical_angles
 from ._common import (
     FormatError,
     PathLike,
+    atomic_write,
     build_measurement,
     check_readable,
     complete_rows,
     parse_finite_table,
     read_text,
     split_lines,
-    write_text,
 )
+from ._table import read_csv_columns, read_head, write_rows
 
 ANGLES = ("theta_i", "phi_i", "theta_s", "phi_s")
 THETA_MAX = np.pi / 2  # upper hemisphere
@@ -59,13 +62,11 @@ def is_astm(head: str) -> bool:
     return False
 
 
-def read_astm(path: PathLike) -> Measurement:
-    """Read an ASTM E1392 table into a :class:`Measurement` (channels from ``VARS``)."""
-    p = check_readable(path)
-    lines = split_lines(read_text(p))
+def _header(lines: list[str], path):
+    """The ``KEY value`` header, the VARS column names, the channels and the VARS line."""
     header: dict[str, str] = {}
     vars_line = None
-    n = 0
+    value = ""
     for n, raw in enumerate(lines, start=1):
         line = raw.strip()
         if not line:
@@ -99,6 +100,59 @@ def read_astm(path: PathLike) -> Measurement:
         raise FormatError(
             f"VARS channel names {list(channels)} must be unique and non-empty", path, vars_line
         )
+    return header, names, channels, vars_line
+
+
+def _check_count(header: dict, n_rows: int, path) -> None:
+    expected = header.get("NUM_POINTS")
+    if expected is not None:
+        if not expected.isdigit():
+            raise FormatError(f"NUM_POINTS {expected!r} is not a count", path)
+        if int(expected) != n_rows:
+            raise FormatError(
+                f"NUM_POINTS is {expected} but the file has {n_rows} data rows "
+                f"({'truncated' if n_rows < int(expected) else 'extra rows'})",
+                path,
+            )
+
+
+def _read_fast(p) -> Measurement | None:
+    """The compiled pass (:mod:`._table`); None when it declines or the file is bad (the
+    line-by-line pass then gives the error)."""
+    lines = read_head(p)
+    if lines is None:
+        return None
+    try:
+        header, names, channels, vars_line = _header(lines, p)
+        first = next(
+            (
+                i
+                for i in range(vars_line, len(lines))
+                if lines[i].strip() and not lines[i].lstrip().startswith("#")
+            ),
+            None,
+        )
+        if first is None:
+            return None
+        parsed = read_csv_columns(p, first, len(names), allow_empty=False)
+        if parsed is None:
+            return None
+        cols = parsed[0]
+        _check_count(header, cols[0].shape[0], p)
+        line_nos = np.arange(first + 1, first + 1 + cols[0].shape[0], dtype=np.int64)
+        return _measurement(cols, names, channels, header, line_nos, p)
+    except FormatError:
+        return None
+
+
+def read_astm(path: PathLike) -> Measurement:
+    """Read an ASTM E1392 table into a :class:`Measurement` (channels from ``VARS``)."""
+    p = check_readable(path)
+    fast = _read_fast(p)
+    if fast is not None:
+        return fast
+    lines = split_lines(read_text(p))
+    header, names, channels, vars_line = _header(lines, path)
     rows, line_nos = [], []
     for n, raw in enumerate(lines[vars_line:], start=vars_line + 1):
         line = raw.strip()
@@ -108,33 +162,15 @@ def read_astm(path: PathLike) -> Measurement:
         line_nos.append(n)
     if not rows:
         raise FormatError("no data rows after VARS (truncated file?)", path, vars_line)
-    expected = header.get("NUM_POINTS")
-    if expected is not None:
-        if not expected.isdigit():
-            raise FormatError(f"NUM_POINTS {expected!r} is not a count", path)
-        if int(expected) != len(rows):
-            raise FormatError(
-                f"NUM_POINTS is {expected} but the file has {len(rows)} data rows "
-                f"({'truncated' if len(rows) < int(expected) else 'extra rows'})",
-                path,
-            )
+    _check_count(header, len(rows), path)
     data = _parse(rows, line_nos, names, path)
-    theta = data[:, [0, 2]]
-    bad = (theta < -ANGLE_SLACK) | (theta > THETA_MAX + ANGLE_SLACK)
-    bad_phi = np.abs(data[:, [1, 3]]) > PHI_MAX + ANGLE_SLACK
-    for b, cols, want in (
-        (bad, (0, 2), "0 ≤ θ ≤ π/2 radians"),
-        (bad_phi, (1, 3), "−2π ≤ φ ≤ 2π radians"),
-    ):
-        if b.any():
-            i, j = np.argwhere(b)[0]
-            raise FormatError(
-                f"{names[cols[j]]} = {float(data[i, cols[j]])!r} is out of range; expected {want} "
-                "(ASTM angles are radians)",
-                path,
-                line_nos[i],
-            )
-    values = data[:, 4:]
+    return _measurement(list(data.T), names, channels, header, line_nos, path)
+
+
+def _measurement(cols, names, channels, header, line_nos, path) -> Measurement:
+    """Validate the parsed columns and build the Measurement (errors name the line)."""
+    _check_angles(cols, names, line_nos, path)
+    values = np.column_stack(cols[4:])
     neg = values < 0
     if neg.any():
         i, j = np.argwhere(neg)[0]
@@ -145,13 +181,32 @@ def read_astm(path: PathLike) -> Measurement:
         )
     return build_measurement(
         path,
-        wi=spherical_to_direction_np(data[:, 0], data[:, 1]),
-        wo=spherical_to_direction_np(data[:, 2], data[:, 3]),
+        wi=spherical_to_direction_np(cols[0], cols[1]),
+        wo=spherical_to_direction_np(cols[2], cols[3]),
         values=values,
         channels=channels,
         metadata={"format": "astm", "source": str(path), "astm_header": header},
         lines=np.asarray(line_nos, dtype=np.int64),
     )
+
+
+def _check_angles(cols, names, line_nos, path) -> None:
+    """θ in [0, π/2] and |φ| ≤ 2π (radians); the error names the first bad θ, then φ."""
+    theta = np.column_stack([cols[0], cols[2]])
+    bad = (theta < -ANGLE_SLACK) | (theta > THETA_MAX + ANGLE_SLACK)
+    bad_phi = np.abs(np.column_stack([cols[1], cols[3]])) > PHI_MAX + ANGLE_SLACK
+    for b, idx, want in (
+        (bad, (0, 2), "0 ≤ θ ≤ π/2 radians"),
+        (bad_phi, (1, 3), "−2π ≤ φ ≤ 2π radians"),
+    ):
+        if b.any():
+            i, j = np.argwhere(b)[0]
+            raise FormatError(
+                f"{names[idx[j]]} = {float(cols[idx[j]][i])!r} is out of range; expected {want} "
+                "(ASTM angles are radians)",
+                path,
+                line_nos[i],
+            )
 
 
 def _parse(rows, line_nos, names, path) -> np.ndarray:
@@ -164,12 +219,11 @@ def _parse(rows, line_nos, names, path) -> np.ndarray:
     return parse_finite_table(fields, names, path, line_nos)
 
 
-def format_astm(m: Measurement) -> str:
-    """The text :func:`write_astm` writes."""
+def _head_text(m: Measurement, keep: np.ndarray) -> str:
+    """The header lines, ``NUM_POINTS``, ``VARS`` and the blank line before the rows."""
     for ch in m.channels:
         if not ch or re.search(r"[,\s]", ch):
             raise ValueError(f"channel name {ch!r} cannot be an ASTM VARS name")
-    keep = complete_rows(m, "ASTM tables")
     header = dict(m.metadata.get("astm_header") or {})
     header.pop("NUM_POINTS", None)
     header.pop("VARS", None)
@@ -178,15 +232,36 @@ def format_astm(m: Measurement) -> str:
     out = [f"{k} {v}".rstrip() for k, v in header.items()]
     out.append(f"NUM_POINTS {int(keep.sum())}")
     out.append("VARS " + ",".join([*ANGLES, *m.channels]))
-    out.append("")
-    ti, pi = direction_to_spherical_portable(m.wi[keep])
-    to, po = direction_to_spherical_portable(m.wo[keep])
-    cols = [ti, pi, to, po, *m.values[keep].T]
-    text = [",".join(map(repr, row)) for row in zip(*(c.tolist() for c in cols), strict=True)]
-    return "\n".join(out + text) + "\n"
+    return "\n".join(out) + "\n\n"
+
+
+def _write_rows(f, m: Measurement, keep: np.ndarray) -> None:
+    """The rows: angles in radians and the values, floats by the shortest exact decimal."""
+    all_kept = keep.all()
+    (ti, pi), (to, po) = spherical_angles(
+        m.wi if all_kept else m.wi[keep], m.wo if all_kept else m.wo[keep]
+    )
+    values = m.values if all_kept else m.values[keep]
+    write_rows(f, [ti, pi, to, po, *values.T], [None] * (4 + m.n_channels))
+
+
+def format_astm(m: Measurement) -> str:
+    """The text :func:`write_astm` writes."""
+    keep = complete_rows(m, "ASTM tables")
+    head = _head_text(m, keep)
+    buf = io.BytesIO()
+    _write_rows(buf, m, keep)
+    return head + buf.getvalue().decode("ascii")
 
 
 def write_astm(path: PathLike, m: Measurement, *, overwrite: bool = False) -> None:
     """Write ``m`` as an ASTM E1392 table, atomically (see the module docstring)."""
-    text = format_astm(m)
-    write_text(path, text, overwrite)
+    keep = complete_rows(m, "ASTM tables")
+    head = _head_text(m, keep)
+
+    def write(tmp: str) -> None:
+        with open(tmp, "wb") as f:
+            f.write(head.encode("utf-8"))
+            _write_rows(f, m, keep)
+
+    atomic_write(path, write, overwrite)

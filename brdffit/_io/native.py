@@ -35,16 +35,19 @@ angles in degrees (the format's definition), so ωi, ωo come back within a few 
 (|Δω| ≲ 1e-15).
 """
 
+import io
 import re
 from typing import Any
 
 import numpy as np
 
-from .._geometry import direction_to_spherical_portable, spherical_to_direction_np
+from .._geometry import spherical_to_direction_np
 from .._measurement import Measurement
+from ._angles import spherical_angles
 from ._common import (
     FormatError,
     PathLike,
+    atomic_write,
     build_measurement,
     check_readable,
     from_json,
@@ -53,8 +56,8 @@ from ._common import (
     split_lines,
     stored_metadata,
     to_json,
-    write_text,
 )
+from ._table import read_csv_columns, read_head, write_rows
 
 FORMAT_NAME = "brdffit-csv"
 FORMAT_VERSION = 1
@@ -137,7 +140,8 @@ def _parse_header(cells: list[str], path, line_no: int) -> tuple[list[str], bool
 
 
 def _parse_numbers(rows: list[str], line_nos: list[int], columns: list[str], path):
-    """(n, k) float array and an (n, k) 'field was empty' mask; errors name line and column."""
+    """Per column a float array and an 'empty field' bool array (None when no field was
+    empty): the line-by-line pass, whose errors name line and column."""
     k = len(columns)
     counts = [r.count(",") + 1 for r in rows]
     for i, c in enumerate(counts):
@@ -160,22 +164,25 @@ def _parse_numbers(rows: list[str], line_nos: list[int], columns: list[str], pat
             path,
             line_nos[j // k],
         )
-    shape = (len(rows), k)
-    return flat.reshape(shape), (np.zeros(shape, bool) if empty is None else empty.reshape(shape))
+    data = flat.reshape(len(rows), k)
+    return list(data.T), (None if empty is None else list(empty.reshape(len(rows), k).T))
 
 
-def _check_angles(data, empty, columns, has_value, path, line_nos):
+def _check_angles(cols, empty, has_value, path, line_nos):
     for j, name in enumerate(ANGLE_COLUMNS):
-        if empty[:, j].any():
-            i = int(np.argmax(empty[:, j]))
+        if empty is not None and empty[j].any():
+            i = int(np.argmax(empty[j]))
             raise FormatError(
                 f"column {name} is empty; every row needs its angles", path, line_nos[i]
             )
-        a = data[:, j]
+        a = cols[j]
         if name.startswith("theta"):
             lo, hi = 0.0, THETA_LIMIT_DEG
             out = (a < lo - ANGLE_SLACK_DEG) | (a > hi + ANGLE_SLACK_DEG)
-            out |= has_value & (a > THETA_MAX_DEG + ANGLE_SLACK_DEG)
+            if has_value is None:
+                out |= a > THETA_MAX_DEG + ANGLE_SLACK_DEG
+            else:
+                out |= has_value & (a > THETA_MAX_DEG + ANGLE_SLACK_DEG)
             want = "0 ≤ θ ≤ 90 degrees (the upper hemisphere)"
         else:
             out = np.abs(a) > PHI_LIMIT_DEG + ANGLE_SLACK_DEG
@@ -191,22 +198,16 @@ def _direction(theta_deg: np.ndarray, phi_deg: np.ndarray) -> np.ndarray:
     return spherical_to_direction_np(np.deg2rad(theta_deg), np.deg2rad(phi_deg))
 
 
-def read_native_csv(path: PathLike) -> Measurement:
-    """Read a native brdffit CSV (or a plain lab CSV) into a :class:`Measurement`.
-
-    See the module docstring for the layout. ``metadata["source"]`` is set to ``path``;
-    ``Measurement.lines`` holds the file line of every sample (for error messages).
-    Raises :class:`FormatError` (a ValueError) naming file, line and column on bad input.
-    """
-    p = check_readable(path)
-    text = read_text(p)
+def _scan(lines: list[str], path, *, stop_at_row: bool):
+    """Sort the lines into metadata, comments, the header row and data rows. With
+    ``stop_at_row``, stop at the first data row: its index is the last value (else None)."""
     metadata: dict[str, Any] = {}
     comments: list[str] = []
     header: list[str] | None = None
     header_line = 0
     rows: list[str] = []
     line_nos: list[int] = []
-    for n, raw in enumerate(split_lines(text), start=1):
+    for n, raw in enumerate(lines, start=1):
         line = raw.strip()
         if not line:
             continue
@@ -226,8 +227,15 @@ def read_native_csv(path: PathLike) -> Measurement:
             header = line.split(",")
             header_line = n
             continue
+        if stop_at_row:
+            return metadata, comments, header, header_line, rows, line_nos, n - 1
         rows.append(line)
         line_nos.append(n)
+    return metadata, comments, header, header_line, rows, line_nos, None
+
+
+def _head(metadata, comments, header, header_line, has_rows, path):
+    """Channels, sigma columns and column names from the scanned head (errors as read)."""
     if header is None:
         raise FormatError(
             "no header row; expected a line theta_i,phi_i,theta_o,phi_o,brdf[,sigma]", path
@@ -238,18 +246,63 @@ def read_native_csv(path: PathLike) -> Measurement:
         elif "comments" not in metadata:
             metadata["comments"] = comments
     channels, has_sigma = _parse_header(header, path, header_line)
-    if not rows:
+    if not has_rows:
         raise FormatError("header but no data rows (truncated file?)", path, header_line)
     _check_metadata(metadata, channels, path)
+    return channels, has_sigma, [c.strip() for c in header]
 
-    columns = [c.strip() for c in header]
-    data, empty = _parse_numbers(rows, line_nos, columns, path)
+
+def _read_fast(p) -> Measurement | None:
+    """The compiled pass (:mod:`._table`); None when it declines or the file is bad (the
+    line-by-line pass then gives the error)."""
+    lines = read_head(p)
+    if lines is None:
+        return None
+    try:
+        metadata, comments, header, header_line, _, _, first = _scan(lines, p, stop_at_row=True)
+        if first is None:
+            return None
+        channels, has_sigma, columns = _head(metadata, comments, header, header_line, True, p)
+        parsed = read_csv_columns(p, first, len(columns), allow_empty=True)
+        if parsed is None:
+            return None
+        cols, empty = parsed
+        lines_no = np.arange(first + 1, first + 1 + cols[0].shape[0], dtype=np.int64)
+        return _measurement(cols, empty, columns, channels, has_sigma, metadata, lines_no, p)
+    except FormatError:
+        return None
+
+
+def read_native_csv(path: PathLike) -> Measurement:
+    """Read a native brdffit CSV (or a plain lab CSV) into a :class:`Measurement`.
+
+    See the module docstring for the layout. ``metadata["source"]`` is set to ``path``;
+    ``Measurement.lines`` holds the file line of every sample (for error messages).
+    Raises :class:`FormatError` (a ValueError) naming file, line and column on bad input.
+    """
+    p = check_readable(path)
+    fast = _read_fast(p)
+    if fast is not None:
+        return fast
+    metadata, comments, header, header_line, rows, line_nos, _ = _scan(
+        split_lines(read_text(p)), path, stop_at_row=False
+    )
+    channels, has_sigma, columns = _head(metadata, comments, header, header_line, bool(rows), path)
+    cols, empty = _parse_numbers(rows, line_nos, columns, path)
+    return _measurement(cols, empty, columns, channels, has_sigma, metadata, line_nos, path)
+
+
+def _measurement(cols, empty, columns, channels, has_sigma, metadata, line_nos, path):
+    """Validate the parsed columns and build the Measurement (errors name line and column)."""
     c = len(channels)
-    values = data[:, 4 : 4 + c]
-    value_empty = empty[:, 4 : 4 + c]
-    mask = ~value_empty
-    _check_angles(data, empty, columns, mask.any(axis=1), path, line_nos)
-    neg = mask & (values < 0)
+    values = np.column_stack(cols[4 : 4 + c])
+    mask = None if empty is None else ~np.column_stack(empty[4 : 4 + c])
+    if mask is not None and mask.all():
+        mask = None
+    _check_angles(cols, empty, None if mask is None else mask.any(axis=1), path, line_nos)
+    neg = values < 0
+    if mask is not None:
+        neg &= mask
     if neg.any():
         i, j = np.argwhere(neg)[0]
         raise FormatError(
@@ -260,26 +313,35 @@ def read_native_csv(path: PathLike) -> Measurement:
         )
     sigma = None
     if has_sigma:
-        sigma = data[:, 4 + c :]
-        sig_empty = empty[:, 4 + c :]
-        bad = mask & (sig_empty | ~(sigma > 0))
+        sigma = np.column_stack(cols[4 + c :])
+        bad = ~(sigma > 0)
+        if empty is not None:
+            bad |= np.column_stack(empty[4 + c :])
+        if mask is not None:
+            bad &= mask
         if bad.any():
             i, j = np.argwhere(bad)[0]
-            got = "empty" if sig_empty[i, j] else repr(float(sigma[i, j]))
+            got = "empty" if empty is not None and empty[4 + c + j][i] else repr(float(sigma[i, j]))
             raise FormatError(
                 f"column {columns[4 + c + j]}: sigma is {got}; expected a standard deviation "
                 "> 0 for every measured value",
                 path,
                 line_nos[i],
             )
-        sigma = np.where(mask, sigma, np.nan)
+        if mask is not None:
+            sigma = np.where(mask, sigma, np.nan)
+    if mask is not None:
+        values = np.where(mask, values, np.nan)
     metadata.setdefault("format", FORMAT_NAME)
     metadata["source"] = str(path)
+    wi = _direction(cols[0], cols[1])
+    wo = _direction(cols[2], cols[3])
+    del cols, empty
     return build_measurement(
         path,
-        wi=_direction(data[:, 0], data[:, 1]),
-        wo=_direction(data[:, 2], data[:, 3]),
-        values=np.where(mask, values, np.nan),
+        wi=wi,
+        wo=wo,
+        values=values,
         sigma=sigma,
         channels=tuple(channels),
         mask=mask,
@@ -323,22 +385,8 @@ def _columns(channels: tuple[str, ...], has_sigma: bool) -> list[str]:
     return cols
 
 
-def _angles_deg(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    theta, phi = direction_to_spherical_portable(w)
-    return np.rad2deg(theta), np.rad2deg(phi)
-
-
-def _fmt(col: np.ndarray, valid: np.ndarray | None = None) -> list[str]:
-    """Shortest repr that round-trips a float64 exactly; '' where not valid."""
-    out = [repr(x) for x in col.tolist()]
-    if valid is not None and not valid.all():
-        for i in np.flatnonzero(~valid).tolist():
-            out[i] = ""
-    return out
-
-
-def format_native_csv(m: Measurement) -> str:
-    """The text :func:`write_native_csv` writes (deterministic: same input, same bytes)."""
+def _head_text(m: Measurement) -> str:
+    """The comment lines and the header row of the file, each ending in a line end."""
     for ch in m.channels:
         if not ch or _BAD_CHANNEL_CHARS.search(ch):
             raise ValueError(
@@ -361,17 +409,27 @@ def format_native_csv(m: Measurement) -> str:
         head.append(f"# {key}: {to_json(value, f'metadata[{key!r}]')}")
     if comments is not None:
         head.append(f"# comments: {to_json(comments, 'metadata comments')}")
-    has_sigma = m.sigma is not None
-    head.append(",".join(_columns(m.channels, has_sigma)))
+    head.append(",".join(_columns(m.channels, m.sigma is not None)))
+    return "\n".join(head) + "\n"
 
-    ti, pi = _angles_deg(m.wi)
-    to, po = _angles_deg(m.wo)
-    cols = [_fmt(ti), _fmt(pi), _fmt(to), _fmt(po)]
-    cols += [_fmt(m.values[:, j], m.mask[:, j]) for j in range(m.n_channels)]
-    if has_sigma:
-        cols += [_fmt(m.sigma[:, j], m.mask[:, j]) for j in range(m.n_channels)]
-    body = "\n".join(map(",".join, zip(*cols, strict=True)))
-    return "\n".join(head) + "\n" + body + "\n"
+
+def _write_rows(f, m: Measurement) -> None:
+    """The data rows: angles, values and sigma, floats by the shortest exact decimal."""
+    (ti, pi), (to, po) = spherical_angles(m.wi, m.wo)
+    cols = [np.rad2deg(a) for a in (ti, pi, to, po)] + list(m.values.T)
+    valid = [None] * 4 + list(m.mask.T)
+    if m.sigma is not None:
+        cols += list(m.sigma.T)
+        valid += list(m.mask.T)
+    write_rows(f, cols, valid)
+
+
+def format_native_csv(m: Measurement) -> str:
+    """The text :func:`write_native_csv` writes (deterministic: same input, same bytes)."""
+    head = _head_text(m)
+    buf = io.BytesIO()
+    _write_rows(buf, m)
+    return head + buf.getvalue().decode("ascii")
 
 
 def write_native_csv(path: PathLike, m: Measurement, *, overwrite: bool = False) -> None:
@@ -382,5 +440,11 @@ def write_native_csv(path: PathLike, m: Measurement, *, overwrite: bool = False)
     ``[A-Za-z_][A-Za-z0-9_.-]*`` and values must be JSON-serialisable (numpy arrays and
     scalars are stored as lists and numbers).
     """
-    text = format_native_csv(m)
-    write_text(path, text, overwrite)
+    head = _head_text(m)  # checks names and metadata before any file is touched
+
+    def write(tmp: str) -> None:
+        with open(tmp, "wb") as f:
+            f.write(head.encode("utf-8"))
+            _write_rows(f, m)
+
+    atomic_write(path, write, overwrite)

@@ -1,0 +1,112 @@
+"""The writers' spherical angles, bit for bit those of
+:func:`brdffit._geometry.direction_to_spherical_portable`, vectorised.
+
+That function applies ``math.hypot`` (Python's own algorithm) and ``math.atan2`` (the C
+library's) element by element, so that a file regenerates bit for bit on any CPU (numpy's
+vectorised ``arctan2`` uses CPU-specific code whose last bit can differ); at ~0.2 µs per
+value it costs about a second for a MERL-size file. Here:
+
+* hypot is CPython's algorithm (``Modules/mathmodule.c``, ``vector_norm``: scaling by a
+  power of two, exact squares and sums as double-length pairs, one square root and a
+  differential correction) written in numpy additions, multiplications, divisions and
+  square roots, which IEEE 754 defines exactly: the same bits on every CPU;
+* atan2 is polars' ``arctan2``, which calls the C library's ``atan2`` element by element,
+  as ``math.atan2`` does.
+
+Elements the fast formulas do not cover (non-finite, or so small that their exponent is
+below −1023) go through the element-by-element function.
+"""
+
+import numpy as np
+import polars as pl
+
+from .._geometry import direction_to_spherical_portable
+
+_VELTKAMP = 134217729.0  # 2**27 + 1: splits a float64 into two 26-bit halves (Dekker 1971)
+_MIN_EXPONENT = -1023  # frexp exponent below which CPython rescales subnormals first
+_BLOCK = 1 << 15  # elements per block: the temporaries of one block stay in the CPU cache
+
+
+def _split(x):
+    t = x * _VELTKAMP
+    hi = t - (t - x)
+    return hi, x - hi
+
+
+def _exact_mul(x, y):
+    """(hi, lo) with hi + lo = x·y exactly (Dekker's mul12)."""
+    xh, xl = _split(x)
+    yh, yl = _split(y)
+    p = xh * yh
+    q = xh * yl + xl * yh
+    z = p + q
+    return z, p - z + q + xl * yl
+
+
+def _hypot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``math.hypot(x, y)`` element by element, for finite x, y with max(|x|, |y|) ≥ 2⁻¹⁰²³
+    or = 0 (the caller routes the rest elsewhere)."""
+    out = np.empty_like(x)
+    for i in range(0, x.shape[0], _BLOCK):
+        out[i : i + _BLOCK] = _hypot_block(x[i : i + _BLOCK], y[i : i + _BLOCK])
+    return out
+
+
+def _hypot_block(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    ax, ay = np.abs(x), np.abs(y)
+    big = np.maximum(ax, ay)
+    _, e = np.frexp(big)
+    scale = np.ldexp(1.0, -e)
+    csum = np.ones_like(big)
+    frac1 = np.zeros_like(big)
+    frac2 = np.zeros_like(big)
+    for v in (ax, ay):
+        v = v * scale
+        hi, lo = _exact_mul(v, v)
+        s = csum + hi
+        frac2 += hi - (s - csum)
+        frac1 += lo
+        csum = s
+    h = np.sqrt(csum - 1.0 + (frac1 + frac2))
+    hi, lo = _exact_mul(-h, h)
+    s = csum + hi
+    frac2 += hi - (s - csum)
+    frac1 += lo
+    csum = s
+    with np.errstate(invalid="ignore", divide="ignore"):  # big = 0: h = 0, fixed below
+        h = h + (csum - 1.0 + (frac1 + frac2)) / (2.0 * h)
+        out = h / scale
+    return np.where(big == 0.0, 0.0, out)
+
+
+def spherical_angles(*ws) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(θ, φ) in radians of each (N, 3) array of directions in ``ws``: the bits of
+    :func:`~brdffit._geometry.direction_to_spherical_portable`. The atan2 calls of all
+    arrays run in one polars query, in parallel."""
+    columns, fallbacks = {}, []
+    for k, w in enumerate(ws):
+        w = np.asarray(w, dtype=np.float64)
+        x, y, z = (np.ascontiguousarray(w[:, j]) for j in range(3))
+        with np.errstate(over="ignore", invalid="ignore"):
+            ok = np.isfinite(w).all(axis=1)
+            big = np.maximum(np.abs(x), np.abs(y))
+            ok &= (big == 0.0) | (np.frexp(big)[1] >= _MIN_EXPONENT)
+        if not ok.all():
+            x, y, z = (np.where(ok, c, 0.0) for c in (x, y, z))
+            fallbacks.append((k, np.flatnonzero(~ok), w))
+        columns |= {f"h{k}": _hypot(x, y), f"z{k}": z, f"y{k}": y, f"x{k}": x}
+    angles = pl.DataFrame(columns).select(
+        expr
+        for k in range(len(ws))
+        for expr in (
+            pl.arctan2(f"h{k}", f"z{k}").alias(f"theta{k}"),
+            pl.arctan2(f"y{k}", f"x{k}").alias(f"phi{k}"),
+        )
+    )
+    out = [
+        (angles[f"theta{k}"].to_numpy(writable=True), angles[f"phi{k}"].to_numpy(writable=True))
+        for k in range(len(ws))
+    ]
+    for k, rest, w in fallbacks:
+        out[k][0][rest], out[k][1][rest] = direction_to_spherical_portable(w[rest])
+    return out

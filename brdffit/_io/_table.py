@@ -1,0 +1,157 @@
+"""The bulk numbers of the text formats, parsed and formatted by compiled code.
+
+Every text reader has two passes over the numbers:
+
+* a **fast pass** (this module): polars' multi-threaded CSV reader for comma-separated
+  tables (native CSV, plain lab CSV, ASTM), ``numpy.fromstring`` for whitespace-separated
+  ones (ALTA, Zemax, pab-opto, Black Lab). It accepts a file only when the result is
+  certainly what the line-by-line pass would give: every field a finite number (or, where
+  the format allows it, empty), every line with exactly the expected number of fields,
+  no blank or comment lines among the rows (so row ``i`` is file line ``first + i``);
+* the **line-by-line pass** (each format's module), which runs only when the fast pass
+  declines, and gives the error message naming file, line and column.
+
+Floats are read correctly rounded (polars' parser, like ``float()``, gives the nearest
+float64) and written as the shortest decimal that reads back to the same float64 (the
+``repr`` rule; polars formats them so), so a write/read round trip is exact.
+
+Measured against numpy's text paths (``np.loadtxt``, ``np.savetxt``) in
+benchmarks/README.md, "Text file reading and writing".
+"""
+
+import io
+import pathlib
+import warnings
+from typing import BinaryIO
+
+import numpy as np
+import polars as pl
+
+from ._common import UTF8_BOM, UTF16_BOMS
+
+HEAD_BYTES = 1 << 20  # a file's head (metadata, header row) is read and parsed in Python
+COUNT_CHUNK = 1 << 24  # bytes per read when counting separators
+
+
+def read_head(path: pathlib.Path) -> list[str] | None:
+    """The complete lines of the first :data:`HEAD_BYTES` of ``path`` (line ends removed),
+    or None when they cannot be split the way the fast pass counts lines (LF or CRLF line
+    ends only, UTF-8 text without NUL bytes)."""
+    with open(path, "rb") as f:
+        data = f.read(HEAD_BYTES)
+    if data.startswith(UTF16_BOMS) or b"\x00" in data:
+        return None
+    data = data.removeprefix(UTF8_BOM)
+    cut = data.rfind(b"\n")
+    if cut < 0:
+        return None
+    data = data[:cut]
+    if b"\r" in data.replace(b"\r\n", b"\n"):  # a CR-only line end: lines counted differently
+        return None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        return None
+    return text.replace("\r\n", "\n").split("\n")
+
+
+def _count(path: pathlib.Path, byte: bytes, skip_lines: int) -> int:
+    """How many times ``byte`` occurs in ``path`` after its first ``skip_lines`` lines."""
+    total, skipping = 0, skip_lines
+    with open(path, "rb") as f:
+        while chunk := f.read(COUNT_CHUNK):
+            start = 0
+            while skipping and start < len(chunk):
+                nl = chunk.find(b"\n", start)
+                if nl < 0:
+                    start = len(chunk)
+                    break
+                start, skipping = nl + 1, skipping - 1
+            total += chunk.count(byte, start)
+    return total
+
+
+def read_csv_columns(
+    path: pathlib.Path, skip_lines: int, n_fields: int, *, allow_empty: bool
+) -> tuple[list[np.ndarray], list[np.ndarray] | None] | None:
+    """The comma-separated rows of ``path`` after its first ``skip_lines`` lines, as
+    ``n_fields`` float64 columns, and per column a bool array "the field was empty" (None
+    when no field was). None when the fast pass declines (see the module docstring); an
+    empty field declines too unless ``allow_empty``.
+
+    Empty fields and short lines both come back from polars as nulls, so when there are
+    nulls the separators are counted: ``rows × (n_fields − 1)`` commas means every line
+    has exactly ``n_fields`` fields (longer lines are already an error in polars).
+    """
+    names = [f"c{j}" for j in range(n_fields)]
+    try:
+        df = pl.read_csv(
+            path,
+            has_header=False,
+            skip_lines=skip_lines,
+            schema=dict.fromkeys(names, pl.Float64),
+            quote_char=None,  # quotes are not part of a number in these formats
+            raise_if_empty=True,
+        )
+    except Exception:  # any parse error: the line-by-line pass names it
+        return None
+    n = df.height
+    if n == 0:
+        return None
+    nulls = [df[c].is_null() for c in names]
+    any_null = any(s.any() for s in nulls)
+    if any_null and (not allow_empty or _count(path, b",", skip_lines) != n * (n_fields - 1)):
+        return None
+    cols = [df[c].to_numpy() for c in names]  # zero-copy without nulls; NaN at nulls
+    del df
+    empty = [s.to_numpy() for s in nulls] if any_null else None
+    for j, col in enumerate(cols):
+        finite = np.isfinite(col)
+        if empty is not None:
+            finite |= empty[j]
+        if not finite.all():
+            return None
+    return cols, empty
+
+
+def parse_whitespace(text: str, n_rows: int, n_fields: int) -> np.ndarray | None:
+    """``text`` (``n_rows`` lines of ``n_fields`` whitespace-separated numbers, nothing
+    else) as an (n_rows, n_fields) float64 array by ``numpy.fromstring``; None when it does
+    not hold exactly that many finite numbers."""
+    if not text.isascii():
+        return None
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)  # numpy warns at a non-number
+        try:
+            flat = np.fromstring(text, dtype=np.float64, sep=" ")
+        except (ValueError, DeprecationWarning):
+            return None
+    if flat.size != n_rows * n_fields or not np.isfinite(flat).all():
+        return None
+    return flat.reshape(n_rows, n_fields)
+
+
+def write_rows(
+    f: BinaryIO, columns: list[np.ndarray], valid: list[np.ndarray | None], separator: str = ","
+) -> None:
+    """Write the rows of float64 ``columns`` to the binary file ``f`` as ``\\n``-terminated
+    lines, each float the shortest decimal that reads back to it; a field is empty where
+    its ``valid`` entry is False (``valid[j]`` None: all valid)."""
+    series = []
+    for j, (col, ok) in enumerate(zip(columns, valid, strict=True)):
+        s = pl.Series(f"c{j}", np.asarray(col, dtype=np.float64))
+        if ok is not None and not ok.all():
+            s = s.scatter(np.flatnonzero(~ok), None)
+        series.append(s)
+    pl.DataFrame(series).write_csv(
+        f, include_header=False, separator=separator, quote_style="never", line_terminator="\n"
+    )
+
+
+def format_rows(
+    columns: list[np.ndarray], valid: list[np.ndarray | None], separator: str = ","
+) -> bytes:
+    """The bytes :func:`write_rows` writes."""
+    buf = io.BytesIO()
+    write_rows(buf, columns, valid, separator)
+    return buf.getvalue()
