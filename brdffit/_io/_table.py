@@ -31,6 +31,8 @@ from ._common import UTF8_BOM, UTF16_BOMS
 
 HEAD_BYTES = 1 << 20  # a file's head (metadata, header row) is read and parsed in Python
 COUNT_CHUNK = 1 << 24  # bytes per read when counting separators
+_LF = ord("\n")
+_WHITESPACE = np.frombuffer(b" \t\n\r\x0b\x0c", dtype=np.uint8)  # str.split()'s, in ASCII
 
 
 def read_head(path: pathlib.Path) -> list[str] | None:
@@ -114,11 +116,19 @@ def read_csv_columns(
     return cols, empty
 
 
-def parse_whitespace(text: str, n_rows: int, n_fields: int) -> np.ndarray | None:
-    """``text`` (``n_rows`` lines of ``n_fields`` whitespace-separated numbers, nothing
-    else) as an (n_rows, n_fields) float64 array by ``numpy.fromstring``; None when it does
-    not hold exactly that many finite numbers."""
+def parse_rows(rows: list[str], n_fields: int) -> np.ndarray | None:
+    """Stripped text ``rows`` of whitespace-separated numbers as an (rows, n_fields) float64
+    array, by ``numpy.fromstring``; None unless every row holds exactly ``n_fields`` finite
+    numbers (the caller's line-by-line pass then names the bad line)."""
+    text = "\n".join(rows)
     if not text.isascii():
+        return None
+    b = np.frombuffer(text.encode("ascii"), dtype=np.uint8)
+    space = np.isin(b, _WHITESPACE)
+    starts = ~space
+    starts[1:] &= space[:-1]  # a field starts where a non-space follows a space
+    per_row = np.bincount(np.cumsum(b == _LF)[starts], minlength=len(rows))
+    if per_row.shape[0] != len(rows) or (per_row != n_fields).any():
         return None
     with warnings.catch_warnings():
         warnings.simplefilter("error", DeprecationWarning)  # numpy warns at a non-number
@@ -126,9 +136,9 @@ def parse_whitespace(text: str, n_rows: int, n_fields: int) -> np.ndarray | None
             flat = np.fromstring(text, dtype=np.float64, sep=" ")
         except (ValueError, DeprecationWarning):
             return None
-    if flat.size != n_rows * n_fields or not np.isfinite(flat).all():
+    if flat.size != len(rows) * n_fields or not np.isfinite(flat).all():
         return None
-    return flat.reshape(n_rows, n_fields)
+    return flat.reshape(len(rows), n_fields)
 
 
 def write_rows(

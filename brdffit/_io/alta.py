@@ -77,6 +77,7 @@ from .._measurement import HORIZON_TOL, Measurement
 from ._common import (
     FormatError,
     PathLike,
+    atomic_write,
     build_measurement,
     check_readable,
     complete_rows,
@@ -84,8 +85,8 @@ from ._common import (
     read_text,
     split_lines,
     stored_metadata,
-    write_text,
 )
+from ._table import format_rows, parse_rows, write_rows
 
 GRAZING_COS = 1e-3  # cos θv below this (θv > 89.94°): f·cos θv / cos θv would amplify noise
 ANGLE_SLACK = 1e-9  # rounding slack on the coordinate ranges below
@@ -347,6 +348,9 @@ def _text_rows(lines: list[str], path) -> tuple[dict, dict, list[str], list[int]
 
 def _parse_text_rows(rows, line_nos, columns, path) -> np.ndarray:
     k = len(columns)
+    fast = parse_rows(rows, k)  # compiled; None: the pass below names the bad line
+    if fast is not None:
+        return fast
     toks = [r.split() for r in rows]
     for i, t in enumerate(toks):
         if len(t) != k:
@@ -528,8 +532,8 @@ def read_alta(path: PathLike, *, param_out: str | None = None) -> Measurement:
 
 
 # -- writing -----------------------------------------------------------------------------
-def format_alta(m: Measurement) -> str:
-    """The text :func:`write_alta` writes (CARTESIAN input, values in 1/sr)."""
+def _head_and_columns(m: Measurement) -> tuple[str, list[np.ndarray]]:
+    """The header lines (each ending in a line end) and the columns of the rows."""
     for ch in m.channels:
         if not ch or re.search(r"\s", ch):
             raise ValueError(f"channel name {ch!r} cannot be an ALTA #CHANNELS name")
@@ -563,11 +567,22 @@ def format_alta(m: Measurement) -> str:
     cols = [*m.wo[keep].T, *m.wi[keep].T, *m.values[keep].T]
     if with_sigma:
         cols.append(m.sigma[keep, 0])
-    rows = ["\t".join(map(repr, r)) for r in zip(*(col.tolist() for col in cols), strict=True)]
-    return "\n".join(out + rows) + "\n"
+    return "\n".join(out) + "\n", cols
+
+
+def format_alta(m: Measurement) -> str:
+    """The text :func:`write_alta` writes (CARTESIAN input, values in 1/sr)."""
+    head, cols = _head_and_columns(m)
+    return head + format_rows(cols, [None] * len(cols), separator="\t").decode("ascii")
 
 
 def write_alta(path: PathLike, m: Measurement, *, overwrite: bool = False) -> None:
     """Write ``m`` as ALTA text data, atomically (see the module docstring)."""
-    text = format_alta(m)
-    write_text(path, text, overwrite)
+    head, cols = _head_and_columns(m)
+
+    def write(tmp: str) -> None:
+        with open(tmp, "wb") as f:
+            f.write(head.encode("utf-8"))
+            write_rows(f, cols, [None] * len(cols), separator="\t")
+
+    atomic_write(path, write, overwrite)

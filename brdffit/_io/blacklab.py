@@ -20,6 +20,7 @@ from ._common import (
     read_text,
     split_lines,
 )
+from ._table import parse_rows
 
 HEADER = ("src_z", "src_a", "view_z", "view_a")
 MAX_PREAMBLE_LINES = 50
@@ -46,23 +47,14 @@ def read_blacklab(path: PathLike) -> Measurement:
         raise FormatError("header names no wavelength columns", path, start + 1)
     rows, line_nos = [], []
     for n, ln in enumerate(lines[start + 1 :], start=start + 2):
-        toks = ln.split()
-        if not toks:
-            continue
-        if len(toks) != len(names):
-            raise FormatError(f"{len(toks)} fields, expected {len(names)}", path, n)
-        try:
-            vals = [float(t) for t in toks]
-        except ValueError:
-            bad = next(t for t in toks if not _is_float(t))
-            raise FormatError(f"{bad!r} is not a number", path, n) from None
-        if not np.all(np.isfinite(vals)):
-            raise FormatError("NaN or infinite value", path, n)
-        rows.append(vals)
-        line_nos.append(n)
+        if ln.strip():
+            rows.append(ln.strip())
+            line_nos.append(n)
     if not rows:
         raise FormatError("no data rows after the header (truncated file?)", path, start + 1)
-    data = np.array(rows)
+    data = parse_rows(rows, len(names))  # compiled; None: _parse_slow names the bad line
+    if data is None:
+        data = _parse_slow(rows, line_nos, len(names), path)
     for j in (0, 2):
         bad = (data[:, j] < 0) | (data[:, j] > 90)
         if bad.any():
@@ -95,6 +87,24 @@ def read_blacklab(path: PathLike) -> Measurement:
         },
         lines=np.asarray(line_nos, dtype=np.int64),
     )
+
+
+def _parse_slow(rows: list[str], line_nos: list[int], k: int, path) -> np.ndarray:
+    """The rows as a (rows, k) array, line by line; errors name the line."""
+    out = []
+    for n, ln in zip(line_nos, rows, strict=True):
+        toks = ln.split()
+        if len(toks) != k:
+            raise FormatError(f"{len(toks)} fields, expected {k}", path, n)
+        try:
+            vals = [float(t) for t in toks]
+        except ValueError:
+            bad = next(t for t in toks if not _is_float(t))
+            raise FormatError(f"{bad!r} is not a number", path, n) from None
+        if not np.all(np.isfinite(vals)):
+            raise FormatError("NaN or infinite value", path, n)
+        out.append(vals)
+    return np.array(out)
 
 
 def _is_float(tok: str) -> bool:

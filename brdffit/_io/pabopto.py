@@ -53,6 +53,7 @@ from ._common import (
     read_text,
     split_lines,
 )
+from ._table import parse_rows
 
 GRAZING_COS = 1e-3  # cos θo below this (θo > 89.94°): DSF / cos θo would amplify noise
 ANGLE_SLACK_DEG = 1e-6  # the dumps round angles to 5 decimals
@@ -182,18 +183,9 @@ def read_pabopto(path: PathLike) -> Measurement:
     theta_i, phi_i = _incidence(header, where, path)
     if not rows:
         raise FormatError("no data rows after the header (truncated file?)", path)
-    toks = [r.split() for r in rows]
-    for i, t in enumerate(toks):
-        if len(t) != 3:
-            raise FormatError(f"{len(t)} values, expected 3 (theta phi value)", path, line_nos[i])
-    fields = [f for t in toks for f in t]
-    data = parse_numbers(fields, COLUMNS, path, line_nos).reshape(len(rows), 3)
-    bad = ~np.isfinite(data)
-    if bad.any():
-        i, j = np.argwhere(bad)[0]
-        raise FormatError(
-            f"column {COLUMNS[j]}: {toks[i][j]!r} is not a finite number", path, line_nos[i]
-        )
+    data = parse_rows(rows, 3)  # compiled; None: the pass below names the bad line
+    if data is None:
+        data = _parse_slow(rows, line_nos, path)
     theta, phi, values = data.T
     checks = (
         (0, theta < -ANGLE_SLACK_DEG, "0 ≤ θ ≤ 90°"),
@@ -244,3 +236,20 @@ def read_pabopto(path: PathLike) -> Measurement:
         metadata=metadata,
         lines=np.asarray(line_nos, dtype=np.int64),
     )
+
+
+def _parse_slow(rows: list[str], line_nos: list[int], path) -> np.ndarray:
+    """The rows as a (rows, 3) array, line by line; errors name the line and column."""
+    toks = [r.split() for r in rows]
+    for i, t in enumerate(toks):
+        if len(t) != 3:
+            raise FormatError(f"{len(t)} values, expected 3 (theta phi value)", path, line_nos[i])
+    fields = [f for t in toks for f in t]
+    data = parse_numbers(fields, COLUMNS, path, line_nos).reshape(len(rows), 3)
+    bad = ~np.isfinite(data)
+    if bad.any():
+        i, j = np.argwhere(bad)[0]
+        raise FormatError(
+            f"column {COLUMNS[j]}: {toks[i][j]!r} is not a finite number", path, line_nos[i]
+        )
+    return data
