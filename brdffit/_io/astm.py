@@ -20,8 +20,8 @@ A header key is separated from its value by spaces or tabs; whitespace around fi
 at line ends is ignored; lines end in LF, CRLF or CR; a UTF-8 byte-order mark is dropped.
 
 Zeros are measured values (the instrument's floor), not missing data. The writer puts
-back the stored header, sets ``NUM_POINTS``/``VARS``, writes every float with ``repr``
-(exact float64) and drops samples with no valid channel; a sample with some channels
+back the stored header, sets ``NUM_POINTS``/``VARS``, writes every float as the shortest
+decimal that reads back to it (exact float64, :mod:`._table`) and drops samples with no valid channel; a sample with some channels
 masked cannot be represented and is an error.
 """
 

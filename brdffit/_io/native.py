@@ -29,6 +29,12 @@ Layout::
 * Text: UTF-8 (a leading byte-order mark is dropped); lines end in LF, CRLF or CR;
   whitespace around fields and at line ends is ignored.
 
+Numbers in the rows are written as the shortest decimal that reads back to the same
+float64 (``repr``'s digits; the exponent form may differ: ``0.00001``, ``1e-7``), and read
+correctly rounded, so a round trip is exact (:mod:`._table`). Large files are parsed by a
+compiled, multi-threaded pass; the line-by-line pass runs only when it declines, and its
+errors name the file, line and column.
+
 Round trip: values, sigma, mask, channels and metadata come back bit for bit (metadata
 minus ``source``, which the reader sets to the file read). Directions are stored as
 angles in degrees (the format's definition), so ωi, ωo come back within a few ulp
