@@ -115,8 +115,10 @@ class Measurement:
         if n == 0:
             raise ValueError(f"{src}the measurement has no samples")
         for name, arr in (("wi", self.wi), ("wo", self.wo)):
-            bad = ~np.all(np.isfinite(arr), axis=1)
-            bad |= np.abs(np.linalg.norm(np.where(bad[:, None], 1.0, arr), axis=1) - 1.0) > UNIT_TOL
+            # column by column: numpy's reductions over a length-3 axis are ~10× slower
+            x, y, z = arr[:, 0], arr[:, 1], arr[:, 2]
+            with np.errstate(over="ignore", invalid="ignore"):
+                bad = ~(np.abs(np.sqrt(x * x + y * y + z * z) - 1.0) <= UNIT_TOL)  # NaN: bad
             if bad.any():
                 i = int(np.argmax(bad))
                 raise ValueError(
