@@ -21,6 +21,7 @@ import numpy as np
 import polars as pl
 
 from .._geometry import direction_to_spherical_portable
+from ._table import in_parallel
 
 _VELTKAMP = 134217729.0  # 2**27 + 1: splits a float64 into two 26-bit halves (Dekker 1971)
 _MIN_EXPONENT = -1023  # frexp exponent below which CPython rescales subnormals first
@@ -79,22 +80,32 @@ def _hypot_block(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.where(big == 0.0, 0.0, out)
 
 
+def _prepare(w: np.ndarray):
+    """x, y, z (zeroed where the fast formulas do not apply), hypot(x, y), and the indices
+    of the rows left to the element-by-element function (None when there are none)."""
+    x, y, z = (np.ascontiguousarray(w[:, j]) for j in range(3))
+    with np.errstate(over="ignore", invalid="ignore"):
+        ok = np.isfinite(x) & np.isfinite(y) & np.isfinite(z)
+        big = np.maximum(np.abs(x), np.abs(y))
+        ok &= (big == 0.0) | (np.frexp(big)[1] >= _MIN_EXPONENT)
+    rest = None
+    if not ok.all():
+        x, y, z = (np.where(ok, c, 0.0) for c in (x, y, z))
+        rest = np.flatnonzero(~ok)
+    return x, y, z, _hypot(x, y), rest
+
+
 def spherical_angles(*ws) -> list[tuple[np.ndarray, np.ndarray]]:
     """(θ, φ) in radians of each (N, 3) array of directions in ``ws``: the bits of
     :func:`~brdffit._geometry.direction_to_spherical_portable`. The atan2 calls of all
     arrays run in one polars query, in parallel."""
+    ws = [np.asarray(w, dtype=np.float64) for w in ws]
+    parts = in_parallel([lambda w=w: _prepare(w) for w in ws], max(len(w) for w in ws))
     columns, fallbacks = {}, []
-    for k, w in enumerate(ws):
-        w = np.asarray(w, dtype=np.float64)
-        x, y, z = (np.ascontiguousarray(w[:, j]) for j in range(3))
-        with np.errstate(over="ignore", invalid="ignore"):
-            ok = np.isfinite(w).all(axis=1)
-            big = np.maximum(np.abs(x), np.abs(y))
-            ok &= (big == 0.0) | (np.frexp(big)[1] >= _MIN_EXPONENT)
-        if not ok.all():
-            x, y, z = (np.where(ok, c, 0.0) for c in (x, y, z))
-            fallbacks.append((k, np.flatnonzero(~ok), w))
-        columns |= {f"h{k}": _hypot(x, y), f"z{k}": z, f"y{k}": y, f"x{k}": x}
+    for k, (x, y, z, h, rest) in enumerate(parts):
+        columns |= {f"h{k}": h, f"z{k}": z, f"y{k}": y, f"x{k}": x}
+        if rest is not None:
+            fallbacks.append((k, rest, ws[k]))
     angles = pl.DataFrame(columns).select(
         expr
         for k in range(len(ws))

@@ -22,7 +22,9 @@ benchmarks/README.md, "Text file reading and writing".
 import io
 import pathlib
 import warnings
-from typing import BinaryIO
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any, BinaryIO
 
 import numpy as np
 import polars as pl
@@ -31,6 +33,7 @@ from ._common import UTF8_BOM, UTF16_BOMS
 
 HEAD_BYTES = 1 << 20  # a file's head (metadata, header row) is read and parsed in Python
 COUNT_CHUNK = 1 << 24  # bytes per read when counting separators
+PARALLEL_MIN = 100_000  # rows from which the per-column numpy work runs in two threads
 _LF = ord("\n")
 _WHITESPACE = np.frombuffer(b" \t\n\r\x0b\x0c", dtype=np.uint8)  # str.split()'s, in ASCII
 
@@ -165,3 +168,12 @@ def format_rows(
     buf = io.BytesIO()
     write_rows(buf, columns, valid, separator)
     return buf.getvalue()
+
+
+def in_parallel(jobs: list[Callable[[], Any]], n_rows: int) -> list[Any]:
+    """The results of ``jobs``, run in two threads when there are ``n_rows`` ≥
+    :data:`PARALLEL_MIN` (numpy releases the GIL in its array loops), else in turn."""
+    if n_rows < PARALLEL_MIN or len(jobs) < 2:
+        return [job() for job in jobs]
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        return list(pool.map(lambda job: job(), jobs))

@@ -61,10 +61,11 @@ Layout (ALTA, Belcour, Pacanowski et al., the ``vertical_segment`` data loader:
   every value, ALTA's default ±0.1 where the data had none, so they are not used.
 
 The writer stores ``#DIM``, ``#PARAM_IN CARTESIAN`` (exact: the unit vectors themselves,
-each float the shortest decimal that reads back to it, :mod:`._table`), ``#PARAM_OUT`` (``INV_STERADIAN``, or the colour spaces for
-``r, g, b`` / ``X, Y, Z`` channels) and, for one channel with sigma, ``#VS 1`` with
-dt = sigma. A sample with some channels masked cannot be written (no missing-value
-marker); samples with none valid are dropped; sigma of several channels is dropped.
+each float the shortest decimal that reads back to it, :mod:`._table`), ``#PARAM_OUT``
+(``INV_STERADIAN``, or the colour spaces for ``r, g, b`` / ``X, Y, Z`` channels) and,
+for one channel with sigma, ``#VS 1`` with dt = sigma. A sample with some channels
+masked cannot be written (no missing-value marker); samples with none valid are dropped;
+sigma of several channels is dropped.
 """
 
 import dataclasses

@@ -21,8 +21,8 @@ at line ends is ignored; lines end in LF, CRLF or CR; a UTF-8 byte-order mark is
 
 Zeros are measured values (the instrument's floor), not missing data. The writer puts
 back the stored header, sets ``NUM_POINTS``/``VARS``, writes every float as the shortest
-decimal that reads back to it (exact float64, :mod:`._table`) and drops samples with no valid channel; a sample with some channels
-masked cannot be represented and is an error.
+decimal that reads back to it (exact float64, :mod:`._table`) and drops samples with no
+valid channel; a sample with some channels masked cannot be represented and is an error.
 """
 
 import io
@@ -44,7 +44,7 @@ from ._common import (
     read_text,
     split_lines,
 )
-from ._table import read_csv_columns, read_head, write_rows
+from ._table import in_parallel, read_csv_columns, read_head, write_rows
 
 ANGLES = ("theta_i", "phi_i", "theta_s", "phi_s")
 THETA_MAX = np.pi / 2  # upper hemisphere
@@ -179,10 +179,17 @@ def _measurement(cols, names, channels, header, line_nos, path) -> Measurement:
             path,
             line_nos[i],
         )
+    wi, wo = in_parallel(
+        [
+            lambda: spherical_to_direction_np(cols[0], cols[1]),
+            lambda: spherical_to_direction_np(cols[2], cols[3]),
+        ],
+        values.shape[0],
+    )
     return build_measurement(
         path,
-        wi=spherical_to_direction_np(cols[0], cols[1]),
-        wo=spherical_to_direction_np(cols[2], cols[3]),
+        wi=wi,
+        wo=wo,
         values=values,
         channels=channels,
         metadata={"format": "astm", "source": str(path), "astm_header": header},

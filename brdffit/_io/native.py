@@ -63,7 +63,7 @@ from ._common import (
     stored_metadata,
     to_json,
 )
-from ._table import read_csv_columns, read_head, write_rows
+from ._table import in_parallel, read_csv_columns, read_head, write_rows
 
 FORMAT_NAME = "brdffit-csv"
 FORMAT_VERSION = 1
@@ -340,9 +340,10 @@ def _measurement(cols, empty, columns, channels, has_sigma, metadata, line_nos, 
         values = np.where(mask, values, np.nan)
     metadata.setdefault("format", FORMAT_NAME)
     metadata["source"] = str(path)
-    wi = _direction(cols[0], cols[1])
-    wo = _direction(cols[2], cols[3])
-    del cols, empty
+    wi, wo = in_parallel(
+        [lambda: _direction(cols[0], cols[1]), lambda: _direction(cols[2], cols[3])],
+        values.shape[0],
+    )
     return build_measurement(
         path,
         wi=wi,
