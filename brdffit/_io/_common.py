@@ -92,8 +92,27 @@ def split_lines(text: str) -> list[str]:
     return text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
 
 
+class HandOver:
+    """An array that :class:`Measurement` takes over: its first ``np.asarray`` returns the
+    array and drops this reference, so a reader's array is freed as soon as Measurement has
+    made its own copy. Reading a large file then peaks at one array more than it returns,
+    not at all of them twice. The reader must hold no other reference (rebind its name)."""
+
+    __slots__ = ("_array",)
+
+    def __init__(self, array: np.ndarray):
+        self._array = array
+
+    def __array__(self, dtype=None, copy=None):
+        array, self._array = self._array, None
+        if array is None:
+            raise RuntimeError("HandOver: the array was already taken")
+        return array if dtype is None else array.astype(dtype, copy=False)
+
+
 def build_measurement(path: PathLike, **fields) -> Measurement:
-    """Construct a Measurement; its validation errors come back as one FormatError."""
+    """Construct a Measurement; its validation errors come back as one FormatError. Fields
+    may be :class:`HandOver` arrays."""
     try:
         return Measurement(**fields)
     except FormatError:

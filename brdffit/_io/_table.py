@@ -34,6 +34,7 @@ from ._common import UTF8_BOM, UTF16_BOMS
 HEAD_BYTES = 1 << 20  # a file's head (metadata, header row) is read and parsed in Python
 COUNT_CHUNK = 1 << 24  # bytes per read when counting separators
 PARALLEL_MIN = 100_000  # rows from which the per-column numpy work runs in two threads
+BLOCK = 1 << 16  # rows per block of that work (a multiple of every SIMD width)
 _LF = ord("\n")
 _WHITESPACE = np.frombuffer(b" \t\n\r\x0b\x0c", dtype=np.uint8)  # str.split()'s, in ASCII
 
@@ -171,9 +172,33 @@ def format_rows(
 
 
 def in_parallel(jobs: list[Callable[[], Any]], n_rows: int) -> list[Any]:
-    """The results of ``jobs``, run in two threads when there are ``n_rows`` ≥
+    """The results of ``jobs``, run by two threads when there are ``n_rows`` ≥
     :data:`PARALLEL_MIN` (numpy releases the GIL in its array loops), else in turn."""
     if n_rows < PARALLEL_MIN or len(jobs) < 2:
         return [job() for job in jobs]
     with ThreadPoolExecutor(max_workers=2) as pool:
         return list(pool.map(lambda job: job(), jobs))
+
+
+def directions(theta: np.ndarray, phi: np.ndarray, *, degrees: bool) -> np.ndarray:
+    """(N, 3) unit vectors (sin θ cos φ, sin θ sin φ, cos θ): the bits of
+    ``spherical_to_direction_np`` (the same numpy loops on contiguous blocks whose length is
+    a multiple of any SIMD width), computed block by block in two threads: the temporaries
+    stay small (peak memory) and in the cache."""
+    n = theta.shape[0]
+    out = np.empty((n, 3))
+
+    def block(start: int) -> None:
+        t, p = theta[start : start + BLOCK], phi[start : start + BLOCK]
+        t = np.deg2rad(t) if degrees else np.array(t, dtype=np.float64)
+        p = np.deg2rad(p) if degrees else np.array(p, dtype=np.float64)
+        s, c = np.sin(t), np.cos(p)
+        o = out[start : start + BLOCK]
+        np.multiply(s, c, out=o[:, 0])
+        np.sin(p, out=c)
+        np.multiply(s, c, out=o[:, 1])
+        np.cos(t, out=c)
+        o[:, 2] = c
+
+    in_parallel([lambda a=a: block(a) for a in range(0, n, BLOCK)], n)
+    return out

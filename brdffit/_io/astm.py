@@ -30,11 +30,11 @@ import re
 
 import numpy as np
 
-from .._geometry import spherical_to_direction_np
 from .._measurement import Measurement
 from ._angles import spherical_angles
 from ._common import (
     FormatError,
+    HandOver,
     PathLike,
     atomic_write,
     build_measurement,
@@ -44,7 +44,7 @@ from ._common import (
     read_text,
     split_lines,
 )
-from ._table import in_parallel, read_csv_columns, read_head, write_rows
+from ._table import directions, read_csv_columns, read_head, write_rows
 
 ANGLES = ("theta_i", "phi_i", "theta_s", "phi_s")
 THETA_MAX = np.pi / 2  # upper hemisphere
@@ -179,13 +179,13 @@ def _measurement(cols, names, channels, header, line_nos, path) -> Measurement:
             path,
             line_nos[i],
         )
-    wi, wo = in_parallel(
-        [
-            lambda: spherical_to_direction_np(cols[0], cols[1]),
-            lambda: spherical_to_direction_np(cols[2], cols[3]),
-        ],
-        values.shape[0],
-    )
+    # the columns are freed as they are used, the arrays handed over: peak memory
+    del cols[4:]
+    wi = directions(cols[0], cols[1], degrees=False)
+    cols[0] = cols[1] = None
+    wo = directions(cols[2], cols[3], degrees=False)
+    cols.clear()
+    wi, wo, values = HandOver(wi), HandOver(wo), HandOver(values)
     return build_measurement(
         path,
         wi=wi,

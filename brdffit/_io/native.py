@@ -47,11 +47,11 @@ from typing import Any
 
 import numpy as np
 
-from .._geometry import spherical_to_direction_np
 from .._measurement import Measurement
 from ._angles import spherical_angles
 from ._common import (
     FormatError,
+    HandOver,
     PathLike,
     atomic_write,
     build_measurement,
@@ -63,7 +63,7 @@ from ._common import (
     stored_metadata,
     to_json,
 )
-from ._table import in_parallel, read_csv_columns, read_head, write_rows
+from ._table import directions, read_csv_columns, read_head, write_rows
 
 FORMAT_NAME = "brdffit-csv"
 FORMAT_VERSION = 1
@@ -198,10 +198,6 @@ def _check_angles(cols, empty, has_value, path, line_nos):
             raise FormatError(
                 f"{name} = {float(a[i])!r} is out of range; expected {want}", path, line_nos[i]
             )
-
-
-def _direction(theta_deg: np.ndarray, phi_deg: np.ndarray) -> np.ndarray:
-    return spherical_to_direction_np(np.deg2rad(theta_deg), np.deg2rad(phi_deg))
 
 
 def _scan(lines: list[str], path, *, stop_at_row: bool):
@@ -340,10 +336,13 @@ def _measurement(cols, empty, columns, channels, has_sigma, metadata, line_nos, 
         values = np.where(mask, values, np.nan)
     metadata.setdefault("format", FORMAT_NAME)
     metadata["source"] = str(path)
-    wi, wo = in_parallel(
-        [lambda: _direction(cols[0], cols[1]), lambda: _direction(cols[2], cols[3])],
-        values.shape[0],
-    )
+    del empty, cols[4:]  # the columns are freed as they are used: peak memory
+    wi = directions(cols[0], cols[1], degrees=True)
+    cols[0] = cols[1] = None
+    wo = directions(cols[2], cols[3], degrees=True)
+    cols.clear()
+    wi, wo, values = HandOver(wi), HandOver(wo), HandOver(values)
+    sigma = None if sigma is None else HandOver(sigma)
     return build_measurement(
         path,
         wi=wi,
