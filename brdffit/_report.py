@@ -259,7 +259,8 @@ def _html(measurement, result, comparison, delta_e, root: pathlib.Path) -> str:
           f"{result.bic:.2f}", result.n_samples, result.n_params, result.n_steps,
           f"{result.wall_time_s:.3g}")],
     )
-    params = _table(("parameter", "value", "± stderr (1σ)", "unit", "fixed"),
+    params = _table(("parameter", "value",
+                     f"± stderr (1σ, {getattr(result, 'errors', 'classic')})", "unit", "fixed"),
                     [(n, v, s, u, "yes" if f else "") for n, v, s, u, f in param_rows(result)])
     parts = [
         "<!doctype html><html><head><meta charset='utf-8'>",
@@ -276,6 +277,8 @@ def _html(measurement, result, comparison, delta_e, root: pathlib.Path) -> str:
         parts += [f"<h2 class='bad'>Warnings ({len(warnings)})</h2><ul class='warnings'>"
                   + "".join(f"<li>{e(w)}</li>" for w in warnings) + "</ul>"]
     parts += ["<h2>Parameters</h2>", params]
+    if hasattr(result, "describe_errors"):
+        parts += [f"<p class='errors'>Standard errors — {e(result.describe_errors())}.</p>"]
     if getattr(result, "scale", None) is not None:
         parts += [f"<p class='scale'>The values are a signal of unknown scale: "
                   f"{e(result.scale.describe())}.</p>"]

@@ -69,6 +69,26 @@ def scale_options(scale: str, albedo: str | None) -> dict[str, Any]:
     return out
 
 
+def error_options(kind: str | None, resamples: int | None, seed: int | None
+                  ) -> dict[str, Any]:
+    """``errors``/``resamples``/``seed`` of :func:`brdffit.fit` from ``--errors``,
+    ``--resamples``, ``--seed`` (exit 2 on a bad value)."""
+    from .._fit.defaults import ERRORS  # pure Python: no jax
+
+    out: dict[str, Any] = {}
+    if kind is not None:
+        if kind.strip().lower() not in ERRORS:
+            fail(f"--errors must be one of {', '.join(ERRORS)}, got {kind!r}")
+        out["errors"] = kind.strip().lower()
+    if (resamples is not None or seed is not None) and out.get("errors") != "bootstrap":
+        fail("--resamples and --seed are for --errors bootstrap")
+    if resamples is not None:
+        out["resamples"] = resamples
+    if seed is not None:
+        out["seed"] = seed
+    return out
+
+
 def fit_cmd(
     files: Annotated[list[str], typer.Argument(
         help="measurement file, folder or quoted glob (batch)", show_default=False,
@@ -91,6 +111,9 @@ def fit_cmd(
     albedo: str | None = typer.Option(None, "--albedo", help=helptext.ALBEDO,
                                       metavar="RHO"),
     criterion: str | None = typer.Option(None, "--criterion", help=helptext.AUTO_CRITERION),
+    error_kind: str | None = typer.Option(None, "--errors", help=helptext.ERRORS),
+    resamples: int | None = typer.Option(None, "--resamples", min=2, help=helptext.RESAMPLES),
+    seed: int | None = typer.Option(None, "--seed", min=0, help=helptext.SEED),
     output: str | None = typer.Option(None, "--output", "-o",
                                       help="write the result JSON here (batch: a folder)"),
     as_json: bool = typer.Option(False, "--json", help="print the JSON to stdout, not the table"),
@@ -124,7 +147,8 @@ def fit_cmd(
         fail("--model auto fits one file (compare the candidates on each file with "
              "`brdffit fit FILE --model auto`)")
     options = dict(loss=loss, fixed=fixed or None, max_theta=max_theta, per_channel=per_channel,
-                   starts=starts, **scale_options(scale, albedo))
+                   starts=starts, **scale_options(scale, albedo),
+                   **error_options(error_kind, resamples, seed))
     if max_steps is not None:
         options["max_steps"] = max_steps
     if auto:
@@ -318,12 +342,14 @@ def print_fit(result, source: str) -> None:
     from .._report import param_rows
 
     table = Table(title=f"{result.model_name} fitted to {source}", title_justify="left")
-    for col, just in (("parameter", "left"), ("value", "right"), ("± stderr", "right"),
-                      ("unit", "left"), ("note", "left")):
+    for col, just in (("parameter", "left"), ("value", "right"),
+                      (f"± stderr ({result.errors})", "right"), ("unit", "left"),
+                      ("note", "left")):
         table.add_column(col, justify=just)
     for name, value, se, unit, fixed in param_rows(result):
         table.add_row(name, value, "± " + se, unit, "fixed" if fixed else "")
     console.print(table)
+    console.print(escape(result.describe_errors()), highlight=False)
     chi = "—" if result.reduced_chi2 is None else f"{result.reduced_chi2:.4g}"
     console.print(
         f"loss {result.loss}: cost {result.cost:.6g}, rmse {result.rmse:.4g}, reduced χ² {chi}, "

@@ -103,6 +103,8 @@ LOOKUPS: dict[str, Callable[[], str]] = {
     "auto_models": _auto_models,
     "n_blocks": _n_blocks,
     "auto_criterion": _auto_criterion,
+    "bootstrap_resamples": _default("BOOTSTRAP_RESAMPLES"),
+    "bootstrap_seed": _default("BOOTSTRAP_SEED"),
 }
 _KEY = re.compile(r"\{(\w+)\}")
 
@@ -156,3 +158,9 @@ AUTO_CRITERION = ("with --model auto: rank the candidates by aic, bic or cv (as 
                   "compare --criterion`; default {auto_criterion}, with or without σ: on "
                   "simulated sessions with σ, AIC picks a family nesting the true one, e.g. "
                   "gtr for ggx, in 25–40 % of them)")
+ERRORS = ("standard errors: classic (s²(JᵀJ)⁻¹), sandwich (heteroscedasticity-robust), "
+          "cluster (cluster-robust by incidence direction), jackknife (leave one incidence "
+          "direction out), bootstrap (cluster bootstrap); default: classic when the file has σ "
+          "and the fit passes the χ² and residual checks, else cluster")
+RESAMPLES = "with --errors bootstrap: the number of refits (default {bootstrap_resamples})"
+SEED = "with --errors bootstrap: the random seed (default {bootstrap_seed}; same seed, same errors)"

@@ -89,15 +89,20 @@ RESIDUAL_REGIONS = 3  # at most this many regions are reported, strongest first
 RESIDUAL_SPAN_MIN_DEG = 1.0  # an angle whose data span less than this (degrees) is not binned
 
 # --- error estimators (errors.py) ------------------------------------------------------------
+ERRORS = ("classic", "sandwich", "cluster", "jackknife", "bootstrap")  # fit(errors=...)
 # The default keeps classic errors only when χ² of a σ-normalised fit is this likely or more
 # under χ²(n − P) (upper tail; the residual checks' family-wise rate, RESIDUAL_ALPHA)
 CHI2_ALPHA = 1e-3
 # Fewer clusters than this: the default takes the sandwich, not the cluster-robust covariance,
 # whose meat then has too few terms (Cameron & Miller 2015, §VI: few clusters over-reject)
 CLUSTER_MIN_GROUPS = 5
+CLUSTER_BLOCK = 65536  # samples (and clusters) per block of the CR3 sums: bounded host memory
 DIRECTION_DECIMALS = 6  # incidence directions equal to this many decimals are one cluster
 BOOTSTRAP_RESAMPLES = 200  # cluster-bootstrap refits (Efron & Tibshirani 1993, §6.4: 25-200)
 BOOTSTRAP_SEED = 0  # the bootstrap's default seed: a fit's errors are reproducible
+# Jackknife and bootstrap refits run as fit_many batches of this many items (the last filled up):
+# one compiled program for files of up to this many clusters and for any number of resamples
+REFIT_BATCH = 16
 
 # --- programs and caches --------------------------------------------------------------------
 # A one-off fit (the CLI, one file) finds its starts on all samples up to this many, as fit_many

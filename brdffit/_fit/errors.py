@@ -8,9 +8,16 @@ residuals r at the optimum, A = JᵀJ and sᵢ = Jᵢ rᵢ (a value's score):
 * ``classic``: s² A⁻¹, s² = 1 for residuals in units of σ, else Σr²/(n − P) (statistics.py);
 * ``sandwich``: n/(n − P) · A⁻¹ (Σᵢ sᵢ sᵢᵀ) A⁻¹, the heteroscedasticity-consistent
   covariance of White (1980) with the HC1 degrees-of-freedom factor (MacKinnon & White 1985);
-* ``cluster``: c · A⁻¹ (Σ_g S_g S_gᵀ) A⁻¹, S_g = Σ_{i∈g} sᵢ over the values of cluster g,
-  c = G/(G − 1) · (n − 1)/(n − P) (the CR1 correction; Cameron & Miller 2015, "A
-  practitioner's guide to cluster-robust inference", J. Human Resources 50, 317, eq. 12);
+* ``cluster``: the cluster-robust covariance over G clusters (Liang & Zeger 1986), with the
+  CR3 small-sample form (Bell & McCaffrey 2002; Cameron & Miller 2015, "A practitioner's
+  guide to cluster-robust inference", J. Human Resources 50, 317, §VI.B; MacKinnon, Nielsen
+  & Webb 2023, J. Econometrics 232, 272, "CV3"): (G − 1)/G · Σ_g δ_g δ_gᵀ with
+  δ_g = (A − A_g)⁻¹ S_g, S_g = Σ_{i∈g} sᵢ and A_g = J_gᵀ J_g — the Gauss–Newton step that
+  deleting cluster g makes, so a linearised jackknife, computed on the host from one
+  Jacobian. Not CR1, c · A⁻¹ (Σ_g S_g S_gᵀ) A⁻¹ with c = G/(G − 1) · (n − 1)/(n − P)
+  (kept as ``correction="CR1"`` of :func:`robust_covariance`): with the few clusters of
+  a gonioreflectometer (7–16 incidence directions) it under-covers (benchmarks/README.md,
+  "Error estimators");
 * ``jackknife``: (G − 1)/G · Σ_g (θ₍g₎ − θ̄)(θ₍g₎ − θ̄)ᵀ over the G refits that leave out one
   cluster each (the delete-a-group jackknife; Efron & Tibshirani 1993, *An Introduction to
   the Bootstrap*, eq. 11.5);
@@ -41,18 +48,20 @@ from .defaults import (
     BOOTSTRAP_RESAMPLES,
     BOOTSTRAP_SEED,
     CHI2_ALPHA,
+    CLUSTER_BLOCK,
     CLUSTER_MIN_GROUPS,
     DIRECTION_DECIMALS,
+    ERRORS,
     NULL_LOADING,
     RCOND,
+    REFIT_BATCH,
 )
 from .diagnostics import _wilson_hilferty
 from .fields import _with_geometry
-from .preparation import Problem, sample_weights
 from .normal import _slot_tangents
+from .preparation import Problem, sample_weights
 from .problem import _Config, _Data, _model_from_x
 
-ERRORS = ("classic", "sandwich", "cluster", "jackknife", "bootstrap")
 RESAMPLED = ("jackknife", "bootstrap")
 SYSTEMATIC = "systematic residuals"  # how diagnostics' residual-structure warnings begin
 
@@ -142,15 +151,6 @@ def _jacobian(cfg: _Config, base, d: _Data, wi, wo, x):
 _jacobian_jit = filter_jit(_jacobian)
 
 
-def _value_scores(prob: Problem, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(A = JᵀJ (P, P), each value's score Jᵢ rᵢ (N, C, P)) at the optimum ``x``: one
-    compiled call for J and r, then host numpy."""
-    n, c = prob.mask.shape
-    J, r = _jacobian_jit(prob.cfg, prob.base, prob.data, prob.wi, prob.wo, jnp.asarray(x))
-    J, r = np.asarray(J), np.asarray(r)
-    return J.T @ J, J.reshape(n, c, -1) * r[..., None]
-
-
 def _bread(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(A⁻¹, identifiable mask (P,)), A⁻¹ with inf rows and columns where a parameter is
     undetermined: as :func:`~.statistics._covariance` with s² = 1 (the same column scaling,
@@ -177,23 +177,71 @@ def _sandwich(inv: np.ndarray, ident: np.ndarray, meat: np.ndarray, factor: floa
 
 
 def robust_covariance(prob: Problem, x: np.ndarray, kind: str, labels: np.ndarray,
-                      n_groups: int) -> tuple[np.ndarray, dict]:
-    """The ``sandwich`` or ``cluster`` covariance (P, P) at the optimum ``x`` and what the result records about it (module docstring; ``labels``
-    (N,): :func:`cluster_labels`, −1 for samples without a fitted value)."""
-    A, s = _value_scores(prob, x)
+                      n_groups: int, correction: str = "CR3") -> tuple[np.ndarray, dict]:
+    """The ``sandwich`` or ``cluster`` covariance (P, P) at the optimum ``x`` and what the
+    result records about it (module docstring; ``labels`` (N,): :func:`cluster_labels`,
+    −1 for samples without a fitted value). ``correction`` of the cluster estimator:
+    ``"CR3"`` (what ``errors="cluster"`` uses) or ``"CR1"``."""
+    n_rows, c = prob.mask.shape
+    J, r = _jacobian_jit(prob.cfg, prob.base, prob.data, prob.wi, prob.wo, jnp.asarray(x))
+    J, r = np.asarray(J), np.asarray(r)
+    A = J.T @ J
     inv, ident = _bread(A)
     n, p = int(np.count_nonzero(prob.mask)), prob.cfg.n_free
+    s = J * r.reshape(-1, 1)  # each value's score Jᵢ rᵢ (N·C, P)
     if kind == "sandwich":
-        sv = s.reshape(-1, p)
         factor = n / max(n - p, 1)
-        return _sandwich(inv, ident, sv.T @ sv, factor), {
+        return _sandwich(inv, ident, s.T @ s, factor), {
             "correction": "HC1: n/(n − P)", "factor": factor}
     keep = labels >= 0
     S = np.zeros((n_groups, p))
-    np.add.at(S, labels[keep], s.sum(axis=1)[keep])  # a sample's channels: one cluster
-    factor = n_groups / (n_groups - 1) * (n - 1) / max(n - p, 1)
-    return _sandwich(inv, ident, S.T @ S, factor), {
-        "correction": "CR1: G/(G − 1) · (n − 1)/(n − P)", "factor": factor}
+    # a sample's channels belong to its cluster
+    np.add.at(S, labels[keep], s.reshape(n_rows, c, p).sum(axis=1)[keep])
+    if correction == "CR1":
+        factor = n_groups / (n_groups - 1) * (n - 1) / max(n - p, 1)
+        return _sandwich(inv, ident, S.T @ S, factor), {
+            "correction": "CR1: G/(G − 1) · (n − 1)/(n − P)", "factor": factor}
+    Ag = _cluster_normal_matrices(J.reshape(n_rows, c, p), labels, n_groups)
+    factor = (n_groups - 1) / n_groups
+    d = _deletion_steps(A, Ag, S, ident)
+    cov = np.full((p, p), np.inf)
+    ok = np.ix_(ident, ident)
+    cov[ok] = (factor * d.T @ d)[ok]
+    return cov, {"correction": "CR3: (G − 1)/G · Σ_g δ_g δ_gᵀ, δ_g = (A − A_g)⁻¹ S_g",
+                 "factor": factor}
+
+
+def _cluster_normal_matrices(J: np.ndarray, labels: np.ndarray, n_groups: int
+                             ) -> np.ndarray:
+    """A_g = J_gᵀ J_g (G, P, P) of each cluster from J (N, C, P), in blocks of rows (the
+    per-sample outer products are never all stored)."""
+    p = J.shape[-1]
+    Ag = np.zeros((n_groups, p, p))
+    for lo in range(0, J.shape[0], CLUSTER_BLOCK):
+        lab = labels[lo : lo + CLUSTER_BLOCK]
+        keep = lab >= 0
+        blk = J[lo : lo + CLUSTER_BLOCK][keep]
+        np.add.at(Ag, lab[keep], np.einsum("ncp,ncq->npq", blk, blk))
+    return Ag
+
+
+def _deletion_steps(A: np.ndarray, Ag: np.ndarray, S: np.ndarray, ident: np.ndarray
+                    ) -> np.ndarray:
+    """δ_g = (A − A_g)⁻¹ S_g (G, P) over the identifiable parameters (0 elsewhere): the
+    Gauss–Newton step from the full fit to the fit without cluster g (the CR3 meat; a
+    cluster that alone determines a parameter gets the least-squares step)."""
+    g, p = S.shape
+    d = np.zeros((g, p))
+    ok = np.flatnonzero(ident)
+    M = A[np.ix_(ok, ok)][None] - Ag[:, ok][:, :, ok]
+    for lo in range(0, g, CLUSTER_BLOCK):
+        m, rhs = M[lo : lo + CLUSTER_BLOCK], S[lo : lo + CLUSTER_BLOCK][:, ok]
+        try:
+            d[lo : lo + CLUSTER_BLOCK, ok] = np.linalg.solve(m, rhs[..., None])[..., 0]
+        except np.linalg.LinAlgError:  # a singular A − A_g: its least-squares step
+            d[lo : lo + CLUSTER_BLOCK, ok] = np.stack([
+                np.linalg.lstsq(mi, ri, rcond=None)[0] for mi, ri in zip(m, rhs, strict=True)])
+    return d
 
 
 # --- resampling refits --------------------------------------------------------------------
@@ -228,8 +276,18 @@ def resampled_covariance(measurement: Measurement, prob: Problem, result: FitRes
             items.append(dataclasses.replace(m, mask=m.mask & (mult > 0)[:, None]))
             weights.append(base_w * mult[:, None])
     refit = {k: v for k, v in options.items() if k not in ("weights", "init", "starts")}
-    fits = fit_many(items, prob.cfg.cls, init={k: result.params[k] for k in names},
-                    weights=weights, scale="known", **refit)
+    start = {k: result.params[k] for k in names}
+    fits = []
+    # batches of REFIT_BATCH items (the last one filled up by repeating its final item): one
+    # compiled batch program serves every number of clusters and resamples. lanes=0: one
+    # refit after another (lax.map); started at the optimum, each takes a few steps, and the
+    # pool of lanes costs more to compile and to run (benchmarks/README.md, "Error estimators")
+    for lo in range(0, len(items), REFIT_BATCH):
+        part = list(range(lo, min(lo + REFIT_BATCH, len(items))))
+        fill = part + [part[-1]] * (REFIT_BATCH - len(part))
+        out = fit_many([items[i] for i in fill], prob.cfg.cls, init=start,
+                       weights=[weights[i] for i in fill], scale="known", lanes=0, **refit)
+        fits += out[: len(part)]
     theta = np.stack([_flat_params(f, names) for f in fits])
     ok = np.array([f.converged for f in fits]) & np.all(np.isfinite(theta), axis=1)
     t = theta[ok]
