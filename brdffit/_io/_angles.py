@@ -25,7 +25,7 @@ from ._table import in_parallel
 
 _VELTKAMP = 134217729.0  # 2**27 + 1: splits a float64 into two 26-bit halves (Dekker 1971)
 _MIN_EXPONENT = -1023  # frexp exponent below which CPython rescales subnormals first
-_BLOCK = 1 << 15  # elements per block: the temporaries of one block stay in the CPU cache
+_BLOCK = 1 << 14  # rows per block: the temporaries of one block stay in the CPU cache
 
 
 def _split(x):
@@ -44,16 +44,9 @@ def _exact_mul(x, y):
     return z, p - z + q + xl * yl
 
 
-def _hypot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+def _hypot_block(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """``math.hypot(x, y)`` element by element, for finite x, y with max(|x|, |y|) ≥ 2⁻¹⁰²³
     or = 0 (the caller routes the rest elsewhere)."""
-    out = np.empty_like(x)
-    for i in range(0, x.shape[0], _BLOCK):
-        out[i : i + _BLOCK] = _hypot_block(x[i : i + _BLOCK], y[i : i + _BLOCK])
-    return out
-
-
-def _hypot_block(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     ax, ay = np.abs(x), np.abs(y)
     big = np.maximum(ax, ay)
     _, e = np.frexp(big)
@@ -81,18 +74,29 @@ def _hypot_block(x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 def _prepare(w: np.ndarray):
-    """x, y, z (zeroed where the fast formulas do not apply), hypot(x, y), and the indices
-    of the rows left to the element-by-element function (None when there are none)."""
-    x, y, z = (np.ascontiguousarray(w[:, j]) for j in range(3))
-    with np.errstate(over="ignore", invalid="ignore"):
-        ok = np.isfinite(x) & np.isfinite(y) & np.isfinite(z)
-        big = np.maximum(np.abs(x), np.abs(y))
-        ok &= (big == 0.0) | (np.frexp(big)[1] >= _MIN_EXPONENT)
-    rest = None
-    if not ok.all():
-        x, y, z = (np.where(ok, c, 0.0) for c in (x, y, z))
-        rest = np.flatnonzero(~ok)
-    return x, y, z, _hypot(x, y), rest
+    """x, y, z as contiguous columns (zeroed where the fast formulas do not apply),
+    hypot(x, y), and the indices of the rows left to the element-by-element function (None
+    when there are none); block by block, in two threads for large arrays."""
+    n = w.shape[0]
+    x, y, z, h = (np.empty(n) for _ in range(4))
+    ok = np.empty(n, dtype=bool)
+
+    def block(a: int) -> None:
+        b = slice(a, a + _BLOCK)
+        xb, yb, zb = x[b], y[b], z[b]
+        xb[:], yb[:], zb[:] = w[b, 0], w[b, 1], w[b, 2]
+        with np.errstate(over="ignore", invalid="ignore"):
+            okb = np.isfinite(xb) & np.isfinite(yb) & np.isfinite(zb)
+            big = np.maximum(np.abs(xb), np.abs(yb))
+            okb &= (big == 0.0) | (np.frexp(big)[1] >= _MIN_EXPONENT)
+        if not okb.all():
+            for c in (xb, yb, zb):
+                c[~okb] = 0.0
+        ok[b] = okb
+        h[b] = _hypot_block(xb, yb)
+
+    in_parallel([lambda a=a: block(a) for a in range(0, n, _BLOCK)], n)
+    return x, y, z, h, (None if ok.all() else np.flatnonzero(~ok))
 
 
 def spherical_angles(*ws) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -100,7 +104,7 @@ def spherical_angles(*ws) -> list[tuple[np.ndarray, np.ndarray]]:
     :func:`~brdffit._geometry.direction_to_spherical_portable`. The atan2 calls of all
     arrays run in one polars query, in parallel."""
     ws = [np.asarray(w, dtype=np.float64) for w in ws]
-    parts = in_parallel([lambda w=w: _prepare(w) for w in ws], max(len(w) for w in ws))
+    parts = [_prepare(w) for w in ws]
     columns, fallbacks = {}, []
     for k, (x, y, z, h, rest) in enumerate(parts):
         columns |= {f"h{k}": h, f"z{k}": z, f"y{k}": y, f"x{k}": x}
