@@ -48,17 +48,14 @@ def read_head(path: pathlib.Path) -> list[str] | None:
     if data.startswith(UTF16_BOMS) or b"\x00" in data:
         return None
     data = data.removeprefix(UTF8_BOM)
-    cut = data.rfind(b"\n")
-    if cut < 0:
-        return None
-    data = data[:cut]
-    if b"\r" in data.replace(b"\r\n", b"\n"):  # a CR-only line end: lines counted differently
+    data = data[: data.rfind(b"\n") + 1].replace(b"\r\n", b"\n")  # complete lines only
+    if not data or b"\r" in data:  # a CR-only line end: lines counted differently
         return None
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError:
         return None
-    return text.replace("\r\n", "\n").split("\n")
+    return text.split("\n")[:-1]
 
 
 def _count(path: pathlib.Path, byte: bytes, skip_lines: int) -> int:
