@@ -29,6 +29,7 @@ The modules, split by what a command needs (and so imports) and kept small:
 * ``simulate``: ``simulate``: the acquisition simulator.
 * ``tools``: ``models``, ``check``, ``convert``, ``report``, ``demo``.
 * ``data``: ``data list`` and ``data fetch``: the registry of public measured files.
+* ``export``: ``export``: a fit written for a renderer (Mitsuba 3, pbrt-v4, glTF, MaterialX).
 """
 
 import os
@@ -37,7 +38,7 @@ from typing import Any
 
 import typer
 
-from . import data, fit, simulate, tools
+from . import data, export, fit, simulate, tools
 from .common import enable_compilation_cache, err_console
 from .helptext import LibraryHelpCommand
 
@@ -64,6 +65,7 @@ for _name, _command in (
     ("check", tools.check_cmd),
     ("models", tools.models_cmd),
     ("convert", tools.convert_cmd),
+    ("export", export.export_cmd),
     ("demo", tools.demo_cmd),
 ):
     app.command(_name, cls=LibraryHelpCommand)(_command)

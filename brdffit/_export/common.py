@@ -120,8 +120,9 @@ def build(target: str, ps: list[Piece], channels, rules: Rules
           ) -> tuple[RendererMaterial, dict, list[str]]:
     """(material, start values, notes) of the target's components for the fitted pieces."""
     comps, start, slots, notes = [], {}, [], []
-    etas = [float(np.mean(p.eta)) for p in ps
-            if p.kind == "plastic" or (p.kind == "lobe" and p.fresnel == "dielectric")]
+    etas = [float(np.mean(p.eta)) for p in ps if p.kind == "plastic"
+            or (p.kind == "lobe" and p.fresnel == "dielectric" and
+                rules.lobe_amplitude_per_channel)]
     if len(set(np.round(etas, 12))) > 1:
         notes.append("the fitted terms have different indices η; the target has one η for "
                      "all its dielectric components (refitted)")
@@ -138,10 +139,16 @@ def build(target: str, ps: list[Piece], channels, rules: Rules
                          "(the target has only Trowbridge–Reitz), refitted")
         aniso = p.anisotropic and rules.anisotropic
         has_r = rules.lobe_amplitude_per_channel or kind != "lobe"
+        fresnel = p.fresnel if kind == "lobe" else "dielectric"
+        if not has_r and fresnel == "dielectric":
+            # no amplitude of its own: a per-channel complex index carries a per-channel ks
+            # (κ = 0 is the dielectric Fresnel, so an exact mapping stays exact)
+            fresnel = "conductor"
+            p = dataclasses.replace(p, eta=np.asarray(p.eta, dtype=float),
+                                    k=np.zeros(len(channels)))
         c = Component(kind=kind, index=j, dist=dist, anisotropic=aniso,
                       height_correlated=rules.height_correlated, mitsuba_g1=rules.mitsuba_g1,
-                      fresnel=p.fresnel if kind == "lobe" else "dielectric",
-                      has_reflectance=has_r)
+                      fresnel=fresnel, has_reflectance=has_r)
         comps.append(c)
         if kind == "lobe":
             if aniso:
@@ -152,7 +159,7 @@ def build(target: str, ps: list[Piece], channels, rules: Rules
                 start[f"alpha{j}"] = np.asarray(np.clip(math.sqrt(p.alpha[0] * p.alpha[1]),
                                                         *ALPHA_RANGE))
                 slots.append(Slot(f"alpha{j}", *ALPHA_RANGE, False))
-            if p.fresnel == "conductor":
+            if fresnel == "conductor":
                 start[f"eta{j}"] = np.clip(p.eta, *METAL_ETA_RANGE)
                 start[f"k{j}"] = np.clip(p.k, *KAPPA_RANGE)
                 slots += [Slot(f"eta{j}", *METAL_ETA_RANGE, True),

@@ -5,7 +5,8 @@ Directions: a deterministic set of pairs over the hemisphere (:func:`direction_s
 of the ωo uniform over the hemisphere, half reflected about half vectors drawn from a GGX
 distribution of the narrowest fitted lobe's width, so a narrow highlight is sampled as
 densely as its width needs. Residuals: √w (ln(f_target + ε) − ln(f_source + ε)) with
-w = cosθi (the light a renderer integrates arrives weighted by cosθi) and
+w = cosθi cosθo, as a render weighs a direction pair — the light arrives weighted by cosθi,
+and a surface seen from ωo covers image area in proportion to cosθo — and
 ε = 10⁻³ · the median source value per channel (as the ``log-floor`` loss), so the refit
 matches every decade of the BRDF without chasing values that no render shows. The
 parameters are moved in an unbounded form (x = lo + (hi − lo)·sigmoid(u), or lo + eᵘ for
@@ -35,6 +36,10 @@ REFIT_STEPS = 200  # Levenberg–Marquardt steps at most
 REFIT_RTOL, REFIT_ATOL = 1e-6, 1e-8
 EXACT_RMS = 1e-6  # an RMS log difference below this: the mapping is exact (no refit)
 RENDER_RESOLUTION = 64  # sphere renders for the ΔE fidelity
+# the sky environment with a 256-direction quadrature: the same lattice for both renders, so
+# their ΔE compares the BRDFs (benchmarks/README.md, "Export": 1 024 directions, 4× the
+# time, moved the brown vinyl's mean ΔE by 0.01)
+ENV_SAMPLES = 256
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,6 +105,11 @@ def direction_set(alpha: float, seed: int, n: int = N_PAIRS) -> tuple[np.ndarray
     return wi, wo
 
 
+def pair_weights(wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+    """w = cosθi cosθo of each pair (see the module docstring)."""
+    return np.clip(wi[:, 2], 0.0, None) * np.clip(wo[:, 2], 0.0, None)
+
+
 def source_values(result, wi, wo, channels) -> np.ndarray:
     """(n, C') the fitted BRDF at the pairs, in the material's channels (linear sRGB of the
     fitted channels when the target is RGB-only and the fit is not)."""
@@ -129,12 +139,13 @@ class _Transform:
             if math.isinf(s.upper):
                 u = np.log(np.maximum(x - s.lower, 1e-12))
             else:
-                t = np.clip((x - s.lower) / (s.upper - s.lower), 1e-9, 1 - 1e-9)
+                # a start at a bound would sit where the sigmoid is flat: move it inside
+                t = np.clip((x - s.lower) / (s.upper - s.lower), 1e-4, 1 - 1e-4)
                 u = np.log(t / (1.0 - t))
             parts.append(u)
         if len(self.simplex) > 1:
             w = np.array([float(values[k]) for k in self.simplex])
-            parts.append(np.log(np.maximum(w, 1e-12)))
+            parts.append(np.log(np.maximum(w, 1e-4)))
         return jnp.asarray(np.concatenate(parts) if parts else np.zeros(0))
 
     def to_values(self, u) -> dict:
@@ -173,7 +184,7 @@ def _log_difference(material, values, result, wi, wo) -> tuple[float, float]:
     f_t = material_function(material, values)(wi, wo)
     eps = _floor(f_s)
     d = np.log(f_t + eps) - np.log(f_s + eps)
-    w = wi[:, 2][:, None] * np.ones_like(d)
+    w = pair_weights(wi, wo)[:, None] * np.ones_like(d)
     ok = np.isfinite(d)
     rms = float(np.sqrt(np.sum(w[ok] * d[ok] ** 2) / np.sum(w[ok])))
     return rms, float(np.max(np.abs(d[ok]))) if ok.any() else math.nan
@@ -195,7 +206,8 @@ def refit(material: RendererMaterial, start: dict, result, alpha: float
     keys = tuple(sorted(start))
     tr = _Transform(material, start)
     args = (tuple(jnp.asarray(start[k], dtype=float) for k in keys), g,
-            jnp.asarray(np.log(f_s + eps)), jnp.asarray(eps), jnp.asarray(np.sqrt(wi[:, 2])))
+            jnp.asarray(np.log(f_s + eps)), jnp.asarray(eps),
+            jnp.asarray(np.sqrt(pair_weights(wi, wo))))
     # normal equations by Cholesky: the Jacobian is tall (n·C × ≤ 20) and well scaled
     solver = optx.LevenbergMarquardt(rtol=REFIT_RTOL, atol=REFIT_ATOL,
                                      linear_solver=lx.Normal(lx.Cholesky()))
@@ -213,7 +225,7 @@ def fidelity(material: RendererMaterial, values: dict, result, alpha: float,
     rms, mx = _log_difference(material, values, result, wi, wo)
     nan2 = (math.nan, math.nan)
     de_p, de_e = (_delta_e(material, values, result, light) for light in
-                  ("point", "environment")) if renders else (nan2, nan2)
+                  ("point", ENVIRONMENT)) if renders else (nan2, nan2)
     return Fidelity(rms, mx, de_p, de_e, rms < EXACT_RMS if exact is None else exact,
                     refit_steps)
 
@@ -231,10 +243,17 @@ def material_function(material: RendererMaterial, values: dict):
     return lambda wi, wo: np.asarray(ev(vals, jnp.asarray(wi), jnp.asarray(wo)))
 
 
+ENVIRONMENT = None  # set below (the lighting module is imported lazily)
+
+
 def _delta_e(material, values, result, lighting) -> tuple[float, float]:
     from .._render.delta_e import delta_e_2000
     from .._render.sphere import render_sphere
 
+    from .._render.lighting import SkyEnvironment
+
+    if lighting is None:
+        lighting = SkyEnvironment(samples=ENV_SAMPLES)
     chans = material.channels
     src = render_sphere(result.model, lighting, RENDER_RESOLUTION, channels=result.channels)
     tgt = render_sphere(material_function(material, values), lighting, RENDER_RESOLUTION,
