@@ -11,7 +11,7 @@ Lambert kd                  ``diffuse``, ``reflectance`` R = kd / w (pbrt clamps
 GGX lobe ks, α, Fresnel     ``conductor``: f = F D G / (4 cosθi cosθo), D Trowbridge–Reitz,
                             G = 1/(1 + Λi + Λo) (height-correlated Smith, brdffit's default),
                             ``"float roughness"`` = α with ``"bool remaproughness" false``
-                            (the default true maps roughness r to α = √r, pbrt-v4 issue 479;
+                            (the default true maps roughness r to α = √r: github.com/mmp/pbrt-v4/issues/479;
                             anisotropic: ``uroughness`` = αx, ``vroughness`` = αy);
   dielectric η              ``eta`` = η, ``k`` = 0 (FrComplex with κ = 0 is the dielectric
                             Fresnel for light from outside)
