@@ -47,7 +47,7 @@ if str(REPO) not in sys.path:
 MERL_N = 90 * 90 * 180  # 1 458 000: the MERL isotropic table
 SIZES = (10_000, 100_000, MERL_N)
 SMOKE_SIZES = (1_000,)
-WRITABLE = ("csv", "astm", "alta")
+WRITABLE = ("csv", "astm", "alta", "npz")
 READ_ONLY = ("plain-csv", "pabopto", "blacklab", "zemax")
 SEED = 0
 
@@ -135,7 +135,7 @@ def best(f, repeats: int) -> float:
     return min(times)
 
 
-SUFFIX = {"csv": ".csv", "plain-csv": ".csv", "astm": ".astm", "alta": ".alta",
+SUFFIX = {"csv": ".csv", "plain-csv": ".csv", "astm": ".astm", "alta": ".alta", "npz": ".npz",
           "pabopto": ".txt", "blacklab": ".txt", "zemax": ".bsdf"}  # fmt: skip
 
 

@@ -11,14 +11,15 @@ zemax      Zemax/Radiant tabular BSDF   ``.bsdf``           yes     no
 alta       ALTA data (text or binary)   ``.alta``           yes     yes
 pabopto    pab-opto pgII "mountain"     (content only)      yes     no
 blacklab   Black Lab reflectance table  (content only)      yes     no
+npz        brdffit binary (numpy .npz)  ``.npz``            yes     yes
 =========  ===========================  ==================  ======  =====
 
 :func:`read_measurement` detects the format from the content first (EXR magic bytes,
-MERL header and size, ALTA's binary header, an ASTM ``VARS`` line, Zemax keywords,
-ALTA ``#DIM``/``#PARAM_IN`` lines, a pab-opto ``#format: theta phi …`` line with its
-incidence angle, the Black Lab header, a ``# brdffit`` comment or a ``theta_i,…`` header
-row), then from the suffix. ALTA files are often named ``.dat`` and pab-opto dumps
-``.txt``; those suffixes say nothing, so both are found by their content.
+MERL header and size, ALTA's binary header, the ``.npz`` zip's first member, an ASTM
+``VARS`` line, Zemax keywords, ALTA ``#DIM``/``#PARAM_IN`` lines, a pab-opto ``#format:
+theta phi …`` line with its incidence angle, the Black Lab header, a ``# brdffit`` comment
+or a ``theta_i,…`` header row), then from the suffix. ALTA files are often named ``.dat``
+and pab-opto dumps ``.txt``; those suffixes say nothing, so both are found by their content.
 :func:`write_measurement` picks the format from ``format=`` or the suffix, and writes
 the native CSV for any other suffix. Writers are atomic (temporary file, then rename)
 and never replace an existing file unless ``overwrite=True``.
@@ -50,6 +51,7 @@ from .merl import (
     write_merl,
 )
 from .native import is_native_csv, read_native_csv, write_native_csv
+from .npz import is_npz, read_npz, write_npz
 from .pabopto import is_pabopto, read_pabopto
 from .zemax import is_zemax, read_zemax, scatter_to_directions, zemax_scatter_angles
 
@@ -96,6 +98,9 @@ FORMATS: dict[str, FormatInfo] = {
     "blacklab": FormatInfo(
         "blacklab", "Black Lab reflectance-factor table", (), read_blacklab, None
     ),
+    "npz": FormatInfo(
+        "npz", "brdffit binary arrays (numpy .npz, exact)", (".npz",), read_npz, write_npz
+    ),
 }
 _ALIASES = {
     "native": "csv",
@@ -139,6 +144,8 @@ def detect_format(path: PathLike) -> str:
         return "merl"
     if is_alta_binary(head):
         return "alta"
+    if is_npz(head):
+        return "npz"
     if b"\x00" not in head:
         text = head.decode("utf-8-sig", errors="replace")
         if size > HEAD_BYTES:  # drop a possibly cut last line (lines end in LF, CRLF or CR)
@@ -183,7 +190,8 @@ def write_measurement(
     """Write ``m`` to ``path`` atomically; returns the path written.
 
     ``format``: a name from :data:`FORMATS`; default from the suffix (``.binary`` MERL,
-    ``.exr`` EXR capture, ``.astm`` ASTM, ``.alta`` ALTA), the native CSV otherwise. An
+    ``.exr`` EXR capture, ``.astm`` ASTM, ``.alta`` ALTA, ``.npz`` binary arrays), the
+    native CSV otherwise. An
     existing file is replaced only with ``overwrite=True`` (otherwise ``FileExistsError``).
     """
     if not isinstance(m, Measurement):
@@ -217,6 +225,7 @@ __all__ = [
     "read_measurement",
     "read_merl",
     "read_native_csv",
+    "read_npz",
     "read_pabopto",
     "read_zemax",
     "scatter_to_directions",
@@ -227,5 +236,6 @@ __all__ = [
     "write_measurement",
     "write_merl",
     "write_native_csv",
+    "write_npz",
     "zemax_scatter_angles",
 ]
