@@ -9,7 +9,7 @@ STAMP := $(VENV)/.brdffit-installed
 # 3.6 GB RSS; the slowest file, the notebooks, bounds the wall time anyway).
 TEST_WORKERS ?= $(shell n=$$(nproc 2>/dev/null || echo 1); [ $$n -gt 4 ] && n=4; echo $$n)
 
-.PHONY: demo test test-slow bench bench-smoke synthetic golden lint clean
+.PHONY: demo test test-slow bench bench-io bench-smoke synthetic golden lint clean
 
 $(STAMP): pyproject.toml constraints-dev.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -28,6 +28,12 @@ test-slow: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/fit_speed.py
+	$(BIN)/python benchmarks/io_speed.py
+
+# Text formats' read/write at 1e4, 1e5 and 1.458e6 rows against np.loadtxt/np.savetxt
+# (benchmarks/README.md, "Text file reading and writing")
+bench-io: $(STAMP)
+	$(BIN)/python benchmarks/io_speed.py
 
 bench-smoke: $(STAMP)
 	$(BIN)/python benchmarks/fit_speed.py --smoke
