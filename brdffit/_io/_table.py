@@ -101,13 +101,12 @@ def read_csv_columns(
     n = df.height
     if n == 0:
         return None
-    nulls = [df[c].is_null() for c in names]
-    any_null = any(s.any() for s in nulls)
+    any_null = any(df[c].null_count() for c in names)
     if any_null and (not allow_empty or _count(path, b",", skip_lines) != n * (n_fields - 1)):
         return None
+    empty = [df[c].is_null().to_numpy() for c in names] if any_null else None
     cols = [df[c].to_numpy() for c in names]  # zero-copy without nulls; NaN at nulls
     del df
-    empty = [s.to_numpy() for s in nulls] if any_null else None
     for j, col in enumerate(cols):
         finite = np.isfinite(col)
         if empty is not None:
