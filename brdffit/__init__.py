@@ -176,6 +176,8 @@ _EXPORTS.update(dict.fromkeys(["ChannelStack", "ScaledBRDF"], "_models"))
 _EXPORTS.update(dict.fromkeys(["ScaleFactor"], "_scale"))
 _EXPORTS.update(dict.fromkeys(["LOSSES"], "_losses"))
 _EXPORTS.update(dict.fromkeys(["ComparisonResult", "FitResult"], "_result"))
+# renderer export
+_EXPORTS.update(dict.fromkeys(["export", "EXPORT_TARGETS"], "_export"))
 # rendering, plots, reports
 _EXPORTS.update(
     dict.fromkeys(
@@ -227,6 +229,7 @@ def __dir__() -> list[str]:
 
 if TYPE_CHECKING:  # static analysers and IDEs see the real imports
     from ._constraints import Param
+    from ._export import EXPORT_TARGETS, export
     from ._fit import compare, fit, fit_many
     from ._fresnel import (
         f0_from_eta,

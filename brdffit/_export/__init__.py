@@ -20,6 +20,7 @@ TARGETS = {
     "gltf": "gltf",
     "materialx": "materialx",
 }
+EXPORT_TARGETS = tuple(TARGETS)  # the public name of the choices
 # the file a target's main output goes to, by suffix (the others are written beside it)
 MAIN_SUFFIX = {"mitsuba": ".xml", "pbrt": ".pbrt", "gltf": ".gltf", "materialx": ".mtlx"}
 
