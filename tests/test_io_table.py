@@ -211,10 +211,21 @@ def test_astm_row_count_is_checked_on_the_fast_pass(tmp_path):
         bf.read_measurement(path)
 
 
+def test_whitespace_rows_parse_alike_by_polars_and_numpy():
+    rng = np.random.default_rng(5)
+    x = 10.0 ** rng.uniform(-300, 300, (ROWS, 4)) * rng.choice([-1.0, 1.0], (ROWS, 4))
+    rows = [[repr(v) for v in r] for r in x.tolist()]
+    by_tab = _table.parse_rows(["\t".join(r) for r in rows], 4)  # polars
+    by_space = _table.parse_rows([" ".join(r) for r in rows], 4)  # polars
+    mixed = _table.parse_rows([" \t".join(r) for r in rows], 4)  # numpy.fromstring
+    for got in (by_tab, by_space, mixed):
+        assert _bits_equal(got, x)
+
+
 def test_whitespace_rows_need_exactly_k_numbers_per_row():
     assert _bits_equal(_table.parse_rows(["1 2 3", "4\t5   6"], 3), [[1, 2, 3], [4, 5, 6]])
     for rows in (["1 2", "3 4 5 6"], ["1 2 x"], ["1 2 nan"], ["1 2 1e400"], ["1 2 3,"],
-                 ["1 2 ٣"], ["1 2 1_0"]):  # fmt: skip
+                 ["1 2 ٣"], ["1 2 1_0"], ["1\t2\t\"3\""], ["1\t2\tinf"], ["1  2 x"]):  # fmt: skip
         assert _table.parse_rows(rows, 3) is None, rows
 
 

@@ -116,10 +116,30 @@ def read_csv_columns(
     return cols, empty
 
 
+def _parse_separated(text: str, separator: str, n_rows: int, n_fields: int):
+    """Rows of numbers separated by single ``separator`` characters, by polars; None when
+    any field is not a finite number."""
+    try:
+        df = pl.read_csv(
+            io.BytesIO(text.encode("ascii")),
+            has_header=False,
+            separator=separator,
+            schema={f"c{j}": pl.Float64 for j in range(n_fields)},
+            quote_char=None,
+        )
+    except Exception:  # any parse error: numpy's pass below, then the line-by-line one
+        return None
+    if df.height != n_rows or any(df[c].null_count() for c in df.columns):
+        return None
+    out = df.to_numpy()
+    return out if np.isfinite(out).all() else None
+
+
 def parse_rows(rows: list[str], n_fields: int) -> np.ndarray | None:
     """Stripped text ``rows`` of whitespace-separated numbers as an (rows, n_fields) float64
-    array, by ``numpy.fromstring``; None unless every row holds exactly ``n_fields`` finite
-    numbers (the caller's line-by-line pass then names the bad line)."""
+    array, by polars when the fields are separated by single tabs or spaces, else by
+    ``numpy.fromstring``; None unless every row holds exactly ``n_fields`` finite numbers
+    (the caller's line-by-line pass then names the bad line)."""
     text = "\n".join(rows)
     if not text.isascii():
         return None
@@ -130,6 +150,10 @@ def parse_rows(rows: list[str], n_fields: int) -> np.ndarray | None:
     per_row = np.bincount(np.cumsum(b == _LF)[starts], minlength=len(rows))
     if per_row.shape[0] != len(rows) or (per_row != n_fields).any():
         return None
+    if "  " not in text and ("\t" not in text or " " not in text):  # one separator character
+        fast = _parse_separated(text, "\t" if "\t" in text else " ", len(rows), n_fields)
+        if fast is not None:
+            return fast
     with warnings.catch_warnings():
         warnings.simplefilter("error", DeprecationWarning)  # numpy warns at a non-number
         try:
