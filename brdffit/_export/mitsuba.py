@@ -8,13 +8,13 @@ include/mitsuba/render/{microfacet,fresnel}.h, the plugin documentation):
 brdffit term                Mitsuba 3
 ==========================  ==================================================================
 Lambert kd                  ``diffuse``, ``reflectance`` R = kd / w  (f = R/π)
-Fresnel-transmitted         ``plastic`` with ``specular_reflectance`` = 0 (its delta
-diffuse kd, η               reflection off), ``int_ior`` = η, ``ext_ior`` = 1 (the default is
+Fresnel diffuse kd, η       ``plastic`` with ``specular_reflectance`` = 0 (its delta
+                            reflection off), ``int_ior`` = η, ``ext_ior`` = 1 (the default is
                             air, 1.000277), ``nonlinear`` = false, ``diffuse_reflectance``
                             R = a (1 − F_dr(1/η)) η² / w with a = kd / T̄(η)² — plastic's
                             diffuse is R/(1 − F_dr,int) (1 − F_i)(1 − F_o)/(π η²), F_dr
                             Mitsuba's own fit (``fresnel_diffuse_reflectance``)
-GGX / Beckmann lobe ks, α   ``roughconductor``, ``distribution`` = ggx | beckmann, ``alpha``
+GGX / Beckmann lobe ks, α   ``roughconductor``, ``distribution`` = ggx or beckmann, ``alpha``
                             = α (Beckmann α is the RMS slope = brdffit's α and
                             Cook–Torrance's m; anisotropic: ``alpha_u`` = αx along the
                             tangent, ``alpha_v`` = αy), ``specular_reflectance`` = ks / w
@@ -25,8 +25,11 @@ GGX / Beckmann lobe ks, α   ``roughconductor``, ``distribution`` = ggx | beckma
 masking                     Mitsuba: separable Smith G1(ωi) G1(ωo), Beckmann G1 by Walter's
                             rational approximation — brdffit's height-correlated (default)
                             and V-cavity lobes are refitted to it
-a sum of terms              nested ``blendbsdf``: f = (1 − weight) f₀ + weight f₁; the weights
-                            w_j are the terms' shares of the mean amplitude
+a sum of terms              nested ``blendbsdf``: f = (1 − weight) f₀ + weight f₁, the terms'
+                            shares w_j (Σ w_j = 1) ∝ their largest channel amplitude, so
+                            that every reflectance R_j = amplitude / w_j is ≤ 1 (Mitsuba
+                            refuses RGB reflectances above 1); where no such split exists,
+                            refitted with R ≤ 1
 ==========================  ==================================================================
 
 ``bsdf.eval`` returns f·cosθo; the verification in the tests divides by it. Reflectances are

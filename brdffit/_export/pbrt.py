@@ -22,9 +22,9 @@ a sum of terms              nested ``mix``: pbrt chooses ``materials[1]`` with p
 amplitudes                  a conductor has no amplitude of its own: a lobe's ks is its mix
                             share w, one number for all channels; a per-channel ks (or one
                             that leaves the diffuse R above 1) is refitted, η and κ per channel
-Beckmann, V-cavity,         refitted to the GGX conductor above (pbrt-v4 has only
-Fresnel-transmitted          Trowbridge–Reitz); the Fresnel-transmitted diffuse becomes a
-diffuse                     Lambertian ``diffuse`` (refitted)
+other terms                 Beckmann and V-cavity lobes: refitted to the GGX conductor above
+                            (pbrt-v4 has only Trowbridge–Reitz); the Fresnel-transmitted
+                            diffuse: a Lambertian ``diffuse``, refitted
 ==========================  ==================================================================
 
 ``coateddiffuse`` and ``coatedconductor`` are pbrt-v4's stochastic layered models (a random
