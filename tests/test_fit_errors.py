@@ -224,8 +224,11 @@ def test_the_estimator_travels_with_the_result(specified, tmp_path):
     assert "± stderr (1σ, jackknife)" in page and "leave-one-cluster-out jackknife" in page
 
 
-def test_cli_fit_names_the_estimator(specified, tmp_path):
+def test_cli_fit_names_the_estimator(specified, tmp_path, monkeypatch):
     meas, _ = specified
+    blocker = tmp_path / "not-a-folder"
+    blocker.write_text("")
+    monkeypatch.setenv("BRDFFIT_CACHE_DIR", str(blocker / "jax"))  # no persistent JAX cache
     path = tmp_path / "session.csv"
     brdffit.write_measurement(path, meas)
     runner = CliRunner()

@@ -50,6 +50,7 @@ from .defaults import (
     CHI2_ALPHA,
     CLUSTER_BLOCK,
     CLUSTER_MIN_GROUPS,
+    CR3_MAX_GROUPS,
     DIRECTION_DECIMALS,
     ERRORS,
     NULL_LOADING,
@@ -181,7 +182,8 @@ def robust_covariance(prob: Problem, x: np.ndarray, kind: str, labels: np.ndarra
     """The ``sandwich`` or ``cluster`` covariance (P, P) at the optimum ``x`` and what the
     result records about it (module docstring; ``labels`` (N,): :func:`cluster_labels`,
     −1 for samples without a fitted value). ``correction`` of the cluster estimator:
-    ``"CR3"`` (what ``errors="cluster"`` uses) or ``"CR1"``."""
+    ``"CR3"`` (what ``errors="cluster"`` uses; CR1 beyond CR3_MAX_GROUPS clusters, where
+    the two agree and G solves would cost more than the fit) or ``"CR1"``."""
     n_rows, c = prob.mask.shape
     J, r = _jacobian_jit(prob.cfg, prob.base, prob.data, prob.wi, prob.wo, jnp.asarray(x))
     J, r = np.asarray(J), np.asarray(r)
@@ -197,7 +199,7 @@ def robust_covariance(prob: Problem, x: np.ndarray, kind: str, labels: np.ndarra
     S = np.zeros((n_groups, p))
     # a sample's channels belong to its cluster
     np.add.at(S, labels[keep], s.reshape(n_rows, c, p).sum(axis=1)[keep])
-    if correction == "CR1":
+    if correction == "CR1" or n_groups > CR3_MAX_GROUPS:
         factor = n_groups / (n_groups - 1) * (n - 1) / max(n - p, 1)
         return _sandwich(inv, ident, S.T @ S, factor), {
             "correction": "CR1: G/(G − 1) · (n − 1)/(n − P)", "factor": factor}
