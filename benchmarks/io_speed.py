@@ -126,12 +126,15 @@ def write_read_only(fmt: str, m, path: pathlib.Path) -> None:
         raise ValueError(fmt)
 
 
-def best(f, repeats: int) -> float:
+def best(f, repeats: int) -> tuple[float, float]:
+    """(wall, CPU) seconds of the fastest of ``repeats`` calls; CPU counts all the
+    process's threads (on a machine shared with other jobs, wall times vary with the load,
+    CPU times much less)."""
     times = []
     for _ in range(repeats):
-        t = time.perf_counter()
+        c, t = time.process_time(), time.perf_counter()
         f()
-        times.append(time.perf_counter() - t)
+        times.append((time.perf_counter() - t, time.process_time() - c))
     return min(times)
 
 
@@ -158,7 +161,7 @@ def run_sizes(sizes, channel_counts, formats, repeats_small: int, repeats_big: i
                 if fmt in ("pabopto", "zemax") and c != 1:
                     continue  # single-value formats
                 path = folder / f"{fmt}-{n}-{c}{SUFFIX[fmt]}"
-                t_write = None
+                t_write = (None, None)
                 if fmt in WRITABLE:
                     write = lambda p=path, m=m, f=fmt: bf.write_measurement(p, m, f, overwrite=True)  # noqa: E731, E501
                     t_write = best(write, reps)
@@ -170,8 +173,8 @@ def run_sizes(sizes, channel_counts, formats, repeats_small: int, repeats_big: i
                     assert np.array_equal(back.values, m.values), fmt
                 rows.append(dict(format=fmt, n=n, c=c, write=t_write, read=t_read,
                                  mb=path.stat().st_size / 1e6))  # fmt: skip
-                print(f"  {fmt:22s} N={n:>9,d} C={c}: write {t_write or float('nan'):7.3f} s"
-                      f"  read {t_read:7.3f} s", file=sys.stderr, flush=True)  # fmt: skip
+                print(f"  {fmt:22s} N={n:>9,d} C={c}: write {t_write[0] or float('nan'):7.3f} s"
+                      f"  read {t_read[0]:7.3f} s", file=sys.stderr, flush=True)  # fmt: skip
                 path.unlink()
     return rows
 
@@ -243,15 +246,17 @@ def report(rows, memory, cli, args) -> str:
     lines = [
         f"Text formats, read and write (best of {args.repeats} below 10⁵ rows, "
         f"{args.repeats_big} at 1.458·10⁶; {platform.processor() or platform.machine()}, "
-        f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at the end)",
+        f"{os.cpu_count()} cores, 1-minute load average {args.load_start:.1f} at the start, "
+        f"{os.getloadavg()[0]:.1f} at the end: other jobs share the machine)",
         "",
-        "| format | rows | channels | file MB | write s | read s |",
+        "| format | rows | channels | file MB | write s (CPU s) | read s (CPU s) |",
         "|---|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
-        w = "—" if r["write"] is None else f"{r['write']:.3f}"
+        (w, w_cpu), (rd, rd_cpu) = r["write"], r["read"]
+        w = "—" if w is None else f"{w:.3f} ({w_cpu:.2f})"
         lines.append(f"| {r['format']} | {r['n']:,} | {r['c']} | {r['mb']:.1f} | {w} | "
-                     f"{r['read']:.3f} |")  # fmt: skip
+                     f"{rd:.3f} ({rd_cpu:.2f}) |")  # fmt: skip
     if memory:
         lines += ["", f"Memory, reading the {MERL_N:,}-row 3-channel native CSV: returned "
                   f"arrays {memory['returned'] / 1e6:.1f} MB; peak RSS growth "
@@ -276,6 +281,7 @@ def main(argv=None) -> int:
     ap.add_argument("--cli", action=argparse.BooleanOptionalAction, default=None)
     ap.add_argument("--output", type=pathlib.Path, help="also write the report here")
     args = ap.parse_args(argv)
+    args.load_start = os.getloadavg()[0]
     sizes = SMOKE_SIZES if args.smoke else tuple(args.rows or SIZES)
     memory_on = (not args.smoke) if args.memory is None else args.memory
     cli_on = (not args.smoke) if args.cli is None else args.cli
