@@ -244,7 +244,8 @@ def prepare(
     extra = []
     if init is not None or instance is not None:
         extra.append(init_d)
-    n_grid = N_STARTS if not extra else 0
+    # a model may ask for more starts (layered models' flakes: brdffit._models.compose)
+    n_grid = (getattr(cls, "N_STARTS", None) or N_STARTS) if not extra else 0
     if starts is not None:
         if isinstance(starts, (int, np.integer)) and not isinstance(starts, bool):
             if starts < 1:
