@@ -31,6 +31,7 @@ from brdffit._geometry import geometry
 from brdffit._microfacet import a2_tan2, ggx_d, smith_g, smith_lambda_ggx
 from brdffit._models.compose import compose
 from brdffit._properties import hemisphere_rule
+from brdffit._render.colour import channels_to_rgb
 from tests.helpers import ALBEDO, EXACT, random_hemisphere_pairs
 
 pygltflib = pytest.importorskip("pygltflib")
@@ -211,6 +212,12 @@ def test_start_mapping_of_two_lobes_a_conductor_and_a_coated_diffuse():
     f0 = ((0.2 - 1) ** 2 + 3.9**2) / ((0.2 + 1) ** 2 + 3.9**2)  # conductor F at normal
     assert start["baseColorFactor"][0] == pytest.approx(f0)
     assert any("no diffuse" in n for n in notes)
+    spectral = fake_result("lambert+ggx", ("450nm", "550nm", "650nm"), kd=[0.1, 0.3, 0.5],
+                           ks=0.4, alpha=0.2, eta=1.5)
+    _, start, _ = gltf.build(spectral)
+    kd_rgb, ks_rgb = channels_to_rgb(np.array([[0.1, 0.3, 0.5], [0.4] * 3]), spectral.channels)
+    f0 = 0.04 * np.max(ks_rgb)  # max_c min(F0(1.5) ks_c / max ks, 1) · max ks
+    assert np.allclose(start["baseColorFactor"], np.clip(kd_rgb / (1 - f0), 1e-3, 0.999))
 
 
 def test_bad_input_is_refused_with_a_reason():

@@ -4,12 +4,12 @@
 
 The glTF BRDF is never one of brdffit's models (Schlick's Fresnel, a diffuse weighted by
 1 − max F, a clear coat weighted by a Fresnel term of N·V), so the export is always a refit
-(:mod:`brdffit._export.refit`) of :class:`GltfMaterial`, brdffit's transcription of the BRDF
+(brdffit/_export/refit.py) of ``GltfMaterial``, brdffit's transcription of the BRDF
 of the glTF 2.0 specification, Appendix B "BRDF Implementation" (KhronosGroup/glTF,
 specification/2.0/Specification.adoc, section "Sample Implementation"), with the extensions'
 changes from their READMEs (extensions/2.0/Khronos/KHR_materials_{ior,specular,clearcoat}/
 README.md, sections "Implementation"). V is the direction to the viewer (brdffit's ωo), L to
-the light (ωi), H the half vector; F_w = (1 − |V·H|)⁵::
+the light (ωi), H the half vector; F_w = (1 − |V·H|)⁵:
 
     α = roughness²
     D   = α² χ⁺(N·H) / (π ((N·H)² (α² − 1) + 1)²)                       (GGX)
@@ -28,24 +28,26 @@ Without the extensions ior = 1.5 (f0 = 0.04) and specular = specularColor = 1. T
 coat's Fresnel depends on V alone, so a clear-coated glTF BRDF is not reciprocal (the
 extension's "Discussion" accepts this for energy conservation); the core material is.
 
-Mapping (brdffit → glTF; a start for the refit, which then moves every factor marked *):
+Mapping (brdffit → glTF): the start of the refit, which moves the factors marked †; "held"
+values are written as mapped and kept fixed.
 
 ===========================  =================================================================
 brdffit term                 glTF 2.0
 ===========================  =================================================================
-diffuse kd (Lambert)         * ``baseColorFactor`` = kd / (1 − max f0_d), clipped to [0, 1]
+diffuse kd (Lambert)         † ``baseColorFactor`` = kd / (1 − max f0_d), clipped to [0, 1]
 Fresnel-transmitted kd       as Lambert with kd (glTF has no Fresnel-transmitted diffuse)
-dielectric lobe ks, α, η     * ``roughnessFactor`` = √α; ``KHR_materials_ior.ior`` = η (held);
-                             * ``specularFactor`` = max ks, * ``specularColorFactor`` =
+dielectric lobe ks, α, η     † ``roughnessFactor`` = √α; ``KHR_materials_ior.ior`` = η (held);
+                             † ``specularFactor`` = max ks, † ``specularColorFactor`` =
                              ks / max ks (f0 = F0(η) ks, f90 = max ks)
 lobe without Fresnel ks      ior = 1.5, ``specularColorFactor`` = ks / (max ks · 0.04):
                              f0 = f90 = ks
-conductor lobe η + iκ, ks    ``metallicFactor`` = 1 (held), * ``baseColorFactor`` =
+conductor lobe η + iκ, ks    ``metallicFactor`` = 1 (held), † ``baseColorFactor`` =
                              ks F(0°; η, κ) (Schlick's F0); the diffuse term is dropped
-a second, narrower lobe      * ``KHR_materials_clearcoat``: ``clearcoatRoughnessFactor`` = √α₂,
+a second, narrower lobe      † ``KHR_materials_clearcoat``: ``clearcoatRoughnessFactor`` = √α₂,
                              ``clearcoatFactor`` = ks₂ F(0°)/0.04, clipped to [0, 1]
 anisotropic α (αx, αy)       √(αx αy) (no ``KHR_materials_anisotropy``)
-spectral or one-channel fit  linear sRGB (glTF factors are linear RGB)
+spectral or one-channel fit  linear sRGB (glTF factors are linear RGB): colours and the
+                             lobes' reflectances F(0°) are converted, ior is the mean η
 ===========================  =================================================================
 """
 
@@ -56,7 +58,7 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
-from .._fresnel import fresnel_conductor
+from .._fresnel import fresnel_conductor, fresnel_dielectric
 from .._geometry import Geometry
 from .._render.colour import channels_to_rgb
 from .common import Export, channel_kind, narrowest_alpha
@@ -146,20 +148,54 @@ class GltfMaterial:
 
 
 # --- the fitted terms as a layered material's start -------------------------------------
+HOFFMAN_COS = 1.0 / 7.0  # cos 81.8°, where Hoffman's F82 Schlick sets the reflectance
+
+
+@dataclasses.dataclass
+class Lobe:
+    """A fitted lobe in RGB terms: ``amplitude``, ``f0`` and ``f82`` (its reflectance at
+    normal incidence and at cos θ = 1/7, amplitude included) computed in the fitted channels
+    and then converted to linear sRGB like reflectances; ``eta`` the mean dielectric index
+    (NaN for other Fresnel terms); ``alpha`` = √(αx αy)."""
+
+    source: str
+    fresnel: str
+    alpha: float
+    amplitude: np.ndarray
+    f0: np.ndarray
+    f82: np.ndarray
+    eta: float
+
+
 @dataclasses.dataclass
 class Layers:
     """The fitted BRDF read as a base (diffuse colour, one lobe) and an optional coat lobe,
     in linear sRGB: what the glTF and MaterialX layered materials start from."""
 
     diffuse: np.ndarray  # (3,) Lambert-equivalent kd
-    lobe: Piece | None  # the base specular lobe (amplitude, η, κ in RGB)
-    coat: Piece | None  # the narrower second lobe
+    lobe: Lobe | None  # the base specular lobe
+    coat: Lobe | None  # the narrower second lobe
     notes: list
 
 
 def _rgb(x, channels) -> np.ndarray:
     x = np.asarray(x, dtype=float).reshape(1, -1)
     return channels_to_rgb(np.broadcast_to(x, (1, len(channels))), channels)[0]
+
+
+def _lobe(p: Piece, channels) -> Lobe:
+    """The :class:`Lobe` of a fitted lobe piece (reflectances per fitted channel, then RGB:
+    an index η or κ is not a colour and is never converted itself)."""
+    amp = np.asarray(p.amplitude, dtype=float)
+    if p.fresnel == "conductor":
+        F = lambda c: np.asarray(fresnel_conductor(c, p.eta, p.k))  # noqa: E731
+    elif p.fresnel == "dielectric":
+        F = lambda c: np.asarray(fresnel_dielectric(c, p.eta))  # noqa: E731
+    else:
+        F = lambda c: 1.0  # noqa: E731 — no Fresnel term
+    eta = float(np.mean(p.eta)) if p.fresnel == "dielectric" else math.nan
+    return Lobe(p.source, p.fresnel, math.sqrt(p.alpha[0] * p.alpha[1]), _rgb(amp, channels),
+                _rgb(amp * F(1.0), channels), _rgb(amp * F(HOFFMAN_COS), channels), eta)
 
 
 def layers(result) -> Layers:
@@ -172,10 +208,7 @@ def layers(result) -> Layers:
     lobes = []
     for p in pieces(result):
         if p.kind == "lobe":
-            lobes.append(dataclasses.replace(
-                p, amplitude=_rgb(p.amplitude, ch),
-                eta=None if p.eta is None else _rgb(p.eta, ch),
-                k=None if p.k is None else _rgb(p.k, ch)))
+            lobes.append(p)
             continue
         a = _rgb(p.amplitude, ch)
         if p.kind == "plastic":  # a (1 − F_i)(1 − F_o)/π ≈ a T̄² / π as a Lambert term
@@ -187,29 +220,16 @@ def layers(result) -> Layers:
         notes.append("Beckmann lobes become GGX lobes (refitted)")
     if any(p.anisotropic for p in lobes):
         notes.append("anisotropic lobes become isotropic with α = √(αx αy) (refitted)")
-    lobes.sort(key=lambda p: math.sqrt(p.alpha[0] * p.alpha[1]))
+    lobes = sorted((_lobe(p, ch) for p in lobes), key=lambda q: q.alpha)
     coat = None
     if len(lobes) >= 2:
         coat = lobes.pop(0)  # the narrowest lobe: the coat's
         notes.append(f"{coat.source}: the narrowest lobe becomes the clear coat")
-    lobe = max(lobes, key=lambda p: float(np.max(p.amplitude))) if lobes else None
+    lobe = max(lobes, key=lambda q: float(np.max(q.amplitude))) if lobes else None
     if len(lobes) > 1:
         notes.append(f"{len(lobes) - 1} further lobe(s) dropped: the target has one base "
                      "lobe and one coat (the refit makes up what it can)")
     return Layers(kd, lobe, coat, notes)
-
-
-def lobe_f0(p: Piece) -> np.ndarray:
-    """(3,) the lobe's reflectance at normal incidence, amplitude included."""
-    if p.fresnel == "conductor":
-        return p.amplitude * np.asarray(fresnel_conductor(1.0, p.eta, p.k))
-    if p.fresnel == "dielectric":
-        return p.amplitude * f0_from_ior(np.mean(p.eta))
-    return np.asarray(p.amplitude, dtype=float)
-
-
-def alpha_of(p: Piece) -> float:
-    return math.sqrt(p.alpha[0] * p.alpha[1])
 
 
 def inside(x, lo: float, hi: float):
@@ -240,16 +260,16 @@ def build(result) -> tuple[GltfMaterial, dict, list[str]]:
                                                             *ROUGHNESS_RANGE, False)]
     p = lay.lobe
     if p is not None:
-        v["roughnessFactor"] = math.sqrt(alpha_of(p))
+        v["roughnessFactor"] = math.sqrt(p.alpha)
     if metal:
         v["metallicFactor"] = 1.0
-        v["baseColorFactor"] = lobe_f0(p)
+        v["baseColorFactor"] = p.f0
         if np.any(lay.diffuse > 0):
             notes.append("a metal (metallicFactor 1) has no diffuse term: the fitted "
                          "diffuse term is not exported")
     else:
         if p is not None and p.fresnel == "dielectric":
-            v["ior"] = float(np.clip(np.mean(p.eta), *IOR_RANGE))
+            v["ior"] = float(np.clip(p.eta, *IOR_RANGE))
         amp = p.amplitude if p is not None else np.zeros(3)
         v["specularFactor"] = float(np.clip(np.max(amp), 0.0, 1.0))
         color = amp / max(v["specularFactor"], 1e-12)
@@ -264,8 +284,8 @@ def build(result) -> tuple[GltfMaterial, dict, list[str]]:
     parts = [Part("lobe")] if metal else [Part("diffuse"), Part("lobe")]
     if lay.coat is not None:
         parts.append(Part("clearcoat"))
-        v["clearcoatRoughnessFactor"] = math.sqrt(alpha_of(lay.coat))
-        v["clearcoatFactor"] = float(np.mean(lobe_f0(lay.coat))) / CLEARCOAT_F0
+        v["clearcoatRoughnessFactor"] = math.sqrt(lay.coat.alpha)
+        v["clearcoatFactor"] = float(np.mean(lay.coat.f0)) / CLEARCOAT_F0
         slots += [Slot("clearcoatFactor", 0.0, 1.0, False),
                   Slot("clearcoatRoughnessFactor", *ROUGHNESS_RANGE, False)]
     start = {k: np.asarray(x, dtype=float) for k, x in v.items()}

@@ -3,7 +3,7 @@ Surface, MaterialX 1.39's libraries/bxdf/open_pbr_surface.mtlx, nodedef version 
 a ``surfacematerial``.
 
 MaterialX describes a material as a node graph; how it reflects light is up to each shading
-back end. :class:`OpenPbrMaterial` evaluates what MaterialX's own GLSL back end computes for
+back end. ``OpenPbrMaterial`` evaluates what MaterialX's own GLSL back end computes for
 direct light (the reflection closure, ``DIRECTIONAL_ALBEDO_METHOD`` 0, the default of the
 generated shaders) for the opaque subset brdffit writes, transcribed from
 AcademySoftwareFoundation/MaterialX, libraries/pbrlib/genglsl: ``mx_dielectric_bsdf.glsl``,
@@ -12,7 +12,7 @@ AcademySoftwareFoundation/MaterialX, libraries/pbrlib/genglsl: ``mx_dielectric_b
 ``mx_multiply_bsdf_float.glsl`` and lib/``mx_microfacet_{specular,diffuse}.glsl``, wired as
 open_pbr_surface.mtlx's node graph (checked against the GLSL MaterialX 1.39.5 generates for
 it). With V the view direction (brdffit's ωo), L the light's (ωi), every cosine clamped to
-[10⁻⁸, 1] as the GLSL does::
+[10⁻⁸, 1] as the GLSL does:
 
     α_s = r_eff², r_eff = (1 − c) r_s + c min(1, 2 r_c⁴ + r_s⁴)^¼      (coat-roughened)
     η_s = (1 − c) η + c max(η/η_c, η_c/η);   η_m: F0(η_m) = w_s F0(η_s)   (specular_weight)
@@ -40,21 +40,23 @@ Held fixed and written: base_weight 1, base_diffuse_roughness 0, specular_weight
 coat_color 1, coat_darkening 0 (the coat's darkening of the base, an albedo estimate, is off),
 and no anisotropy, transmission, subsurface, fuzz, thin film or emission.
 
-Mapping (brdffit → OpenPBR Surface; a start for the refit, which moves every factor marked *):
+Mapping (brdffit → OpenPBR Surface): the start of the refit, which moves the inputs marked †;
+"held" values are written as mapped and kept fixed.
 
 ===========================  =================================================================
 brdffit term                 open_pbr_surface
 ===========================  =================================================================
-diffuse kd (Lambert)         * ``base_color`` = kd / (1 − F0(η)), clipped to [0, 1]
+diffuse kd (Lambert)         † ``base_color`` = kd / (1 − F0(η)), clipped to [0, 1]
 Fresnel-transmitted kd       as Lambert with kd (refitted)
-dielectric lobe ks, α, η     * ``specular_roughness`` = √α, * ``specular_ior`` = η,
-                             * ``specular_color`` = ks (clipped to [0, 1])
-lobe without Fresnel ks      * ``specular_ior`` = (1 + √ks)/(1 − √ks) (F0 = ks), color 1
-conductor lobe η + iκ, ks    ``base_metalness`` = 1 (held), * ``base_color`` = ks F(0°),
-                             * ``specular_color`` = F(82°)/Schlick(82°) (the F82 tint)
-a second, narrower lobe      * ``coat_weight`` = ks₂, * ``coat_roughness`` = √α₂,
-                             * ``coat_ior`` = η₂ (1.5 for a lobe without dielectric Fresnel)
-spectral or one-channel fit  linear sRGB colours
+dielectric lobe ks, α, η     † ``specular_roughness`` = √α, † ``specular_ior`` = η,
+                             † ``specular_color`` = ks (clipped to [0, 1])
+lobe without Fresnel ks      † ``specular_ior`` = (1 + √ks)/(1 − √ks) (F0 = ks), color 1
+conductor lobe η + iκ, ks    ``base_metalness`` = 1 (held), † ``base_color`` = ks F(0°),
+                             † ``specular_color`` = F(82°)/Schlick(82°) (the F82 tint)
+a second, narrower lobe      † ``coat_weight`` = ks₂, † ``coat_roughness`` = √α₂,
+                             † ``coat_ior`` = η₂ (1.5 for a lobe without dielectric Fresnel)
+spectral or one-channel fit  linear sRGB colours; the lobes' reflectances F(0°), F(82°) are
+                             converted, the indices are the mean η
 ===========================  =================================================================
 """
 
@@ -65,17 +67,16 @@ from xml.sax.saxutils import quoteattr
 import jax.numpy as jnp
 import numpy as np
 
-from .._fresnel import fresnel_conductor
 from .._geometry import Geometry
 from .common import Export, narrowest_alpha
-from .gltf import RGB, ROUGHNESS_RANGE, Part, alpha_of, inside, layers, lobe_f0, rgb_channels
+from .gltf import HOFFMAN_COS, RGB, ROUGHNESS_RANGE, Part, inside, layers, rgb_channels
 from .material import Slot
 from .refit import fidelity, refit
 from .source import pieces
 
 M_FLOAT_EPS = 1e-8  # MaterialX's stdlib/genglsl/lib/mx_math.glsl
 IOR_RANGE = (1.0001, 4.0)
-COS_THETA_MAX = 1.0 / 7.0  # Hoffman's F82 angle: cos 81.8°
+COS_THETA_MAX = HOFFMAN_COS  # Hoffman's F82 angle: cos 81.8°
 # mx_ggx_dir_albedo_analytic: r = c0 + c1 x + c2 y + c3 x y + c4 x² + c5 y² + c6 x² y
 # + c7 x y² + c8 x² y² (x = N·V, y = α), four components; A, B = r₀/r₂, r₁/r₃
 ALBEDO_FIT = np.array([
@@ -215,13 +216,12 @@ def build(result) -> tuple[OpenPbrMaterial, dict, list[str]]:
              Slot("specular_color", 0.0, 1.0, True)]
     p = lay.lobe
     if p is not None:
-        v["specular_roughness"] = math.sqrt(alpha_of(p))
+        v["specular_roughness"] = math.sqrt(p.alpha)
     if p is not None and p.fresnel == "conductor":
         v["base_metalness"] = 1.0
-        v["base_color"] = lobe_f0(p)
-        f82 = p.amplitude * np.asarray(fresnel_conductor(COS_THETA_MAX, p.eta, p.k))
-        schlick = v["base_color"] + (1.0 - v["base_color"]) * (1.0 - COS_THETA_MAX) ** 5
-        v["specular_color"] = f82 / schlick
+        v["base_color"] = p.f0
+        schlick = p.f0 + (1.0 - p.f0) * (1.0 - COS_THETA_MAX) ** 5
+        v["specular_color"] = p.f82 / np.maximum(schlick, 1e-12)  # F(82°) = F82 Schlick(82°)
         if np.any(lay.diffuse > 0):
             notes.append("a metal (base_metalness 1) has no diffuse term: the fitted "
                          "diffuse term is not exported")
@@ -230,7 +230,7 @@ def build(result) -> tuple[OpenPbrMaterial, dict, list[str]]:
             ks = float(np.clip(np.mean(p.amplitude) if p is not None else 0.04, 1e-4, 0.9))
             v["specular_ior"] = (1.0 + math.sqrt(ks)) / (1.0 - math.sqrt(ks))
         else:
-            v["specular_ior"] = float(np.mean(p.eta))
+            v["specular_ior"] = p.eta
             v["specular_color"] = p.amplitude
         v["base_color"] = lay.diffuse / (1.0 - f0_from_ior(v["specular_ior"]))
         slots.append(Slot("specular_ior", *IOR_RANGE, False))
@@ -238,10 +238,10 @@ def build(result) -> tuple[OpenPbrMaterial, dict, list[str]]:
     if lay.coat is not None:
         parts.append(Part("clearcoat"))
         q = lay.coat
-        v["coat_roughness"] = math.sqrt(alpha_of(q))
-        v["coat_ior"] = float(np.mean(q.eta)) if q.fresnel == "dielectric" else 1.5
+        v["coat_roughness"] = math.sqrt(q.alpha)
+        v["coat_ior"] = q.eta if q.fresnel == "dielectric" else 1.5
         v["coat_weight"] = (float(np.mean(q.amplitude)) if q.fresnel == "dielectric" else
-                            float(np.mean(lobe_f0(q))) / f0_from_ior(1.5))
+                            float(np.mean(q.f0)) / f0_from_ior(1.5))
         slots += [Slot("coat_weight", 0.0, 1.0, False),
                   Slot("coat_roughness", *ROUGHNESS_RANGE, False),
                   Slot("coat_ior", *IOR_RANGE, False)]
