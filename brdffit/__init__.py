@@ -170,6 +170,27 @@ _EXPORTS.update(
         "_simulate",
     )
 )
+# experimental design and adaptive acquisition
+_EXPORTS.update(
+    dict.fromkeys(
+        [
+            "AcquisitionResult",
+            "DesignedPlan",
+            "Device",
+            "PLAN_COLUMNS",
+            "SimulatedDevice",
+            "Stop",
+            "acquire",
+            "design",
+            "predict_stderr",
+            "read_plan",
+            "write_plan",
+        ],
+        "_design",
+    )
+)
+# measurement quality checks
+_EXPORTS.update(dict.fromkeys(["Finding", "InspectionReport", "inspect"], "_inspect"))
 # fitting
 _EXPORTS.update(dict.fromkeys(["compare", "fit", "fit_many"], "_fit"))
 _EXPORTS.update(dict.fromkeys(["ChannelStack", "ScaledBRDF"], "_models"))
@@ -229,8 +250,22 @@ def __dir__() -> list[str]:
 
 if TYPE_CHECKING:  # static analysers and IDEs see the real imports
     from ._constraints import Param
+    from ._design import (
+        PLAN_COLUMNS,
+        AcquisitionResult,
+        DesignedPlan,
+        Device,
+        SimulatedDevice,
+        Stop,
+        acquire,
+        design,
+        predict_stderr,
+        read_plan,
+        write_plan,
+    )
     from ._export import EXPORT_TARGETS, export
     from ._fit import compare, fit, fit_many
+    from ._inspect import Finding, InspectionReport, inspect
     from ._fresnel import (
         f0_from_eta,
         fresnel_conductor,

@@ -27,6 +27,8 @@ The modules, split by what a command needs (and so imports) and kept small:
   command's help is shown.
 * ``fit``: ``fit`` (one file or a batch) and ``compare``: the commands of the fit engine.
 * ``simulate``: ``simulate``: the acquisition simulator.
+* ``plan``: ``plan``: designed acquisition plans and the simulated adaptive loop.
+* ``inspect``: ``inspect``: a measurement's quality report before any fit.
 * ``tools``: ``models``, ``check``, ``convert``, ``report``, ``demo``.
 * ``data``: ``data list`` and ``data fetch``: the registry of public measured files.
 * ``export``: ``export``: a fit written for a renderer (Mitsuba 3, pbrt-v4, glTF, MaterialX).
@@ -38,9 +40,10 @@ from typing import Any
 
 import typer
 
-from . import data, export, fit, simulate, tools
+from . import data, export, fit, plan, simulate, tools
 from .common import enable_compilation_cache, err_console
 from .helptext import LibraryHelpCommand
+from .inspect import inspect_cmd
 
 __all__ = ["FAST_EXIT_SWITCH", "app", "enable_compilation_cache", "exit_now", "main"]
 
@@ -59,8 +62,10 @@ app = typer.Typer(
 )
 for _name, _command in (
     ("fit", fit.fit_cmd),
+    ("inspect", inspect_cmd),
     ("compare", fit.compare_cmd),
     ("simulate", simulate.simulate_cmd),
+    ("plan", plan.plan_cmd),
     ("report", tools.report_cmd),
     ("check", tools.check_cmd),
     ("models", tools.models_cmd),

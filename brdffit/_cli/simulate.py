@@ -31,7 +31,8 @@ def simulate_cmd(
     param: Annotated[list[str] | None, typer.Option(
         "--param", help="true model parameter NAME=VALUE (with --model)",
         metavar="NAME=VALUE")] = None,
-    plan: str = typer.Option("hemispherical", "--plan", help="acquisition plan: {plans}"),
+    plan: str = typer.Option("hemispherical", "--plan",
+                             help="acquisition plan: {plans}; or a plan CSV (brdffit plan -o)"),
     plan_opt: Annotated[list[str] | None, typer.Option(
         "--plan-opt", help="plan option KEY=VALUE, e.g. theta_step_deg=5",
         metavar="KEY=VALUE")] = None,
@@ -70,7 +71,7 @@ def simulate_cmd(
             if param:
                 fail("--param needs --model (a preset fixes its own parameters)")
             truth = _simulate.preset(preset)
-        the_plan = _simulate.plan(plan, **parse_options(plan_opt, "--plan-opt"))
+        the_plan = _plan_from(plan, plan_opt)
         inst_kw = parse_options(instrument_opt, "--instrument-opt")
         if channels is not None:
             inst_kw["channels"] = channels if "," not in channels else tuple(split_list(channels))
@@ -91,6 +92,21 @@ def simulate_cmd(
     if budget is not None:
         console.print("acquisition budget:", highlight=False)
         console.print(budget.summary(), highlight=False)
+
+
+def _plan_from(plan: str, plan_opt):
+    """A plan by name, or read from a plan CSV (a name ending in .csv or an existing file)."""
+    import pathlib
+
+    from .. import _simulate
+
+    if plan.lower().endswith(".csv") or pathlib.Path(plan).is_file():
+        if plan_opt:
+            fail("--plan-opt applies to named plans, not to a plan file")
+        from .._design import read_plan
+
+        return read_plan(plan)
+    return _simulate.plan(plan, **parse_options(plan_opt, "--plan-opt"))
 
 
 def _simulate_with_progress(simulate, truth, plan, instrument, seed):
