@@ -191,6 +191,8 @@ _EXPORTS.update(
 )
 # measurement quality checks
 _EXPORTS.update(dict.fromkeys(["Finding", "InspectionReport", "inspect"], "_inspect"))
+# measurement quality checks
+_EXPORTS.update(dict.fromkeys(["Finding", "InspectionReport", "inspect"], "_inspect"))
 # fitting
 _EXPORTS.update(dict.fromkeys(["compare", "fit", "fit_many"], "_fit"))
 _EXPORTS.update(dict.fromkeys(["ChannelStack", "ScaledBRDF"], "_models"))
@@ -265,6 +267,7 @@ if TYPE_CHECKING:  # static analysers and IDEs see the real imports
     )
     from ._export import EXPORT_TARGETS, export
     from ._fit import compare, fit, fit_many
+    from ._inspect import Finding, InspectionReport, inspect
     from ._inspect import Finding, InspectionReport, inspect
     from ._fresnel import (
         f0_from_eta,
