@@ -11,6 +11,7 @@ from .compose import compose
 from .lambert import Lambert
 from .lobes_other import COMBINATIONS as OTHER_COMBINATIONS
 from .microfacet import CookTorrance, TorranceSparrow
+from .offset import OFFSET_SUFFIX, with_offset
 from .phong import BlinnPhong, Phong, PhongClassic
 from .terms import TERM_KINDS, suggest
 
@@ -40,6 +41,8 @@ def model_class(name: str) -> type[AbstractBRDF]:
     key = name.strip().lower().replace("_", "-")
     if key in MODELS:
         return MODELS[key]
+    if key.endswith(OFFSET_SUFFIX):  # any model plus a stray-light background
+        return with_offset(model_class(key[: -len(OFFSET_SUFFIX)]))
     if "+" in key or ":" in key or key in TERM_KINDS:
         return compose(key)  # a composition of building blocks (ValueError when malformed)
     raise ValueError(
