@@ -237,3 +237,21 @@ def test_bad_input_is_refused_with_a_reason():
     for reason, text in bad.items():
         with pytest.raises(ValueError, match=reason):
             gltf.read_values(text)
+
+
+def test_gradients_are_finite_at_grazing_angles():
+    """What the refit differentiates: ∂f/∂(every factor) at pairs down to 0.006° above the
+    horizon, and at the mirror direction, is finite."""
+    import jax
+
+    from brdffit._geometry import spherical_to_direction
+
+    theta = np.deg2rad([0.0, 30.0, 89.0, 89.994])
+    wi = np.asarray(spherical_to_direction(jnp.asarray(theta), jnp.zeros(4)))
+    wo = np.asarray(spherical_to_direction(jnp.asarray(theta[::-1]), jnp.full(4, math.pi)))
+    g = geometry(jnp.asarray(np.vstack([wi, wi])), jnp.asarray(np.vstack([wo, wi * [-1, -1, 1]])))
+    p = {k: jnp.asarray(v, dtype=float) for k, v in PARAMS[0].items()}
+    # one forward-mode pass along every factor at once: a NaN or inf partial shows in the sum
+    ones = {k: jnp.ones_like(v) for k, v in p.items()}
+    _, df = jax.jit(lambda q, t: jax.jvp(lambda x: COATED.evaluate(x, g), (q,), (t,)))(p, ones)
+    assert bool(jnp.all(jnp.isfinite(df)))

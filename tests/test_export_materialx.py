@@ -276,3 +276,25 @@ def test_bad_input_is_refused_with_a_reason():
     text = mxe.to_mtlx({"coat_weight": 0.5})
     with pytest.raises(ValueError, match="'coat_weight'.*not numeric"):
         mxe.read_values(text.replace('"0.5"', '"half"'))
+
+
+@pytest.mark.parametrize("metal", [False, True], ids=["dielectric", "metal"])
+def test_gradients_are_finite_at_grazing_angles(metal):
+    """What the refit differentiates: ∂f/∂(every input) at pairs down to 0.006° above the
+    horizon, at the mirror direction, and at η_s = 1 (the modulated index's square root)."""
+    import jax
+
+    from brdffit._geometry import geometry, spherical_to_direction
+
+    theta = np.deg2rad([0.0, 30.0, 89.0, 89.994])
+    wi = np.asarray(spherical_to_direction(jnp.asarray(theta), jnp.zeros(4)))
+    wo = np.asarray(spherical_to_direction(jnp.asarray(theta[::-1]), jnp.full(4, math.pi)))
+    g = geometry(jnp.asarray(np.vstack([wi, wi])), jnp.asarray(np.vstack([wo, wi * [-1, -1, 1]])))
+    material = mxe.OpenPbrMaterial("materialx", (), mxe.RGB, (), metal=metal, coat=True)
+    derivative = jax.jit(lambda q, t: jax.jvp(lambda x: material.evaluate(x, g), (q,), (t,)))
+    for p in (P, {**P, "specular_ior": 1.45, "coat_weight": 1.0}):  # η_s = η/η_c = 1
+        q = {k: jnp.asarray(v, dtype=float) for k, v in p.items()}
+        # one forward-mode pass along every input at once: a NaN or inf partial shows
+        ones = {k: jnp.ones_like(v) for k, v in q.items()}
+        _, df = derivative(q, ones)
+        assert bool(jnp.all(jnp.isfinite(df)))

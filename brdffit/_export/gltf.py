@@ -238,7 +238,7 @@ def inside(x, lo: float, hi: float):
     return np.clip(np.asarray(x, dtype=float), lo + m, hi - m)
 
 
-def rgb_channels(result) -> None:
+def require_colour_channels(result) -> None:
     """Refuses a fit whose channels cannot be read as colour (glTF and MaterialX are RGB)."""
     if channel_kind(result.channels) == "other":
         raise ValueError(f"the fit's channels {tuple(result.channels)} are neither r, g, b, "
@@ -250,7 +250,7 @@ def rgb_channels(result) -> None:
 # --- glTF -----------------------------------------------------------------------------------
 def build(result) -> tuple[GltfMaterial, dict, list[str]]:
     """(material, start values, notes) for ``result`` (see the module's mapping table)."""
-    rgb_channels(result)
+    require_colour_channels(result)
     lay = layers(result)
     notes = list(lay.notes)
     v = {"metallicFactor": 0.0, "ior": DEFAULT_IOR, "specularFactor": 1.0,

@@ -67,9 +67,17 @@ from xml.sax.saxutils import quoteattr
 import jax.numpy as jnp
 import numpy as np
 
-from .._geometry import Geometry
+from .._geometry import Geometry, safe_sqrt
 from .common import Export, narrowest_alpha
-from .gltf import HOFFMAN_COS, RGB, ROUGHNESS_RANGE, Part, inside, layers, rgb_channels
+from .gltf import (
+    HOFFMAN_COS,
+    RGB,
+    ROUGHNESS_RANGE,
+    Part,
+    inside,
+    layers,
+    require_colour_channels,
+)
 from .material import Slot
 from .refit import fidelity, refit
 from .source import pieces
@@ -181,8 +189,9 @@ class OpenPbrMaterial:
         else:
             ratio = jnp.where(eta / eta_c > 1.0, eta / eta_c, eta_c / eta)  # the TIR fix
             eta_s = (1.0 - c) * eta + c * ratio
-            eps_m = jnp.sign(eta_s - 1.0) * jnp.sqrt(jnp.clip(w_s * f0_from_ior(eta_s), 0.0,
-                                                              0.99999))
+            # safe_sqrt: η_s = 1 (F0 = 0) keeps a finite gradient
+            eps_m = jnp.sign(eta_s - 1.0) * safe_sqrt(jnp.clip(w_s * f0_from_ior(eta_s), 0.0,
+                                                               0.99999))
             eta_m = (1.0 + eps_m) / (1.0 - eps_m)  # modulated_eta_s
             spec, t_spec = microfacet(fresnel_dielectric(VdotH, eta_m), alpha_s, 1.0, g,
                                       f0_from_ior(eta_m), 1.0)
@@ -205,7 +214,7 @@ class OpenPbrMaterial:
 
 def build(result) -> tuple[OpenPbrMaterial, dict, list[str]]:
     """(material, start values, notes) for ``result`` (see the module's mapping table)."""
-    rgb_channels(result)
+    require_colour_channels(result)
     lay = layers(result)
     notes = list(lay.notes)
     v = {**FIXED, "base_metalness": 0.0, "specular_roughness": 0.5, "specular_ior": 1.5,
