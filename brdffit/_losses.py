@@ -17,6 +17,8 @@ cost = ½ Σ r². Inputs are arrays of one shape, (N, C):
 | ``ngan`` | √w (f_model − f_meas) cos θi | [Ngan] cosine-weighted L2 |
 | ``low-log`` | ln(1 + f_model cos θi) − ln(1 + f_meas cos θi) | [Löw] |
 | ``cube-root`` | (f_model cos θi)^(1/3) − (f_meas cos θi)^(1/3) | [cube root] |
+| ``huber`` | s·ψ_H(e/s), e = ln f_model − ln f_meas, ½ψ_H² = Huber's ρ (k = 1.345) | [Huber] |
+| ``cauchy`` | s·ψ_C(e/s), ½ψ_C² = (c²/2) ln(1 + (u/c)²) (c = 2.385), Lorentzian | [Cauchy] |
 
 [Ngan] A. Ngan, F. Durand, W. Matusik, "Experimental analysis of BRDF models", EGSR 2005,
   §4: L2 of the cosine-weighted BRDF, each sample weighted by its solid angle w (give it as
@@ -24,6 +26,17 @@ cost = ½ Σ r². Inputs are arrays of one shape, (N, C):
 [Löw] J. Löw, J. Kronander, A. Ynnerman, J. Unger, "BRDF models for accurate and efficient
   rendering of glossy surfaces", ACM TOG 31(1), 2012: the log-compressed cosine-weighted
   metric ln(1 + f cos θi).
+[Huber] P. J. Huber, "Robust estimation of a location parameter", Ann. Math. Statist.
+  35(1), 1964: ρ(u) = u²/2 for |u| ≤ k, k|u| − k²/2 beyond; k = 1.345 gives 95 % efficiency
+  at the normal law. [Cauchy] the Cauchy (Lorentzian) ρ(u) = (c²/2) ln(1 + (u/c)²), c =
+  2.385 for 95 % efficiency (Holland & Welsch 1977, "Robust regression using iteratively
+  reweighted least-squares", Comm. Statist. A6(9), Table 1). Both act on log residuals
+  e = ln f_model − ln f_meas in units of the data's scale s per channel: s = 1.4826 ×
+  the median |e_local| of each value against the robust local model of its neighbours
+  (the MAD scaled to σ at the normal law; brdffit._inspect.local), carried in the σ slot
+  as ``log-floor``'s ε is. Residuals beyond k·s (outliers, and model misfit larger than
+  the data's scatter) count linearly (Huber) or logarithmically (Cauchy) in the cost, so a
+  few corrupted values cannot pull the fit; docs/physics.md, "Robust losses".
 [cube root] cube-root compression of the cosine-weighted BRDF, a lightness-like perceptual
   metric (cf. CIE L* ∝ Y^(1/3)).
 
@@ -86,6 +99,8 @@ class Loss:
     affine: bool = False  # r = w·(f_model − f_meas) with w independent of f_model
     # The residual's sigma argument carries the noise floor ε per channel (floor_of), not σ.
     floored: bool = False
+    # ... and for the robust losses that value is the data's MAD scale (floor_of).
+    scaled: bool = False
 
 
 def _relative(f, y, sigma, cos_i, w):
@@ -114,9 +129,44 @@ def _log_floor(f, y, eps, cos_i, w):
     return jnp.sqrt(w) * (_safe_log(f + eps) - _safe_log(y + eps))
 
 
-def floor_of(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """The ``log-floor`` loss's ε per channel (C,): FLOOR_FRACTION × the median of the
-    positive fitted values (1 where a channel has none)."""
+HUBER_K = 1.345  # Huber's constant: 95 % efficiency at the normal law (Huber 1964)
+CAUCHY_C = 2.385  # the Cauchy constant of 95 % efficiency (Holland & Welsch 1977)
+ROBUST_SMALL = 1e-4  # |u/c| below this: the Cauchy factor by its series (0/0 at u = 0)
+
+
+def _huber(f, y, s, cos_i, w):
+    """s·sign(u)·√(2ρ(u)), u = e/s: ½ r² = s² ρ_Huber(u) (Huber 1964)."""
+    del cos_i
+    u = (_safe_log(f) - _safe_log(y)) / s
+    out = jnp.abs(u) > HUBER_K
+    tail = jnp.sqrt(jnp.where(out, 2.0 * HUBER_K * jnp.abs(u) - HUBER_K**2, 1.0))
+    return jnp.sqrt(w) * s * jnp.where(out, jnp.sign(u) * tail, u)
+
+
+def _cauchy(f, y, s, cos_i, w):
+    """s·u·√(ln(1 + t²))/|t|, t = u/c: ½ r² = s² (c²/2) ln(1 + (u/c)²) (Cauchy/Lorentzian)."""
+    del cos_i
+    u = (_safe_log(f) - _safe_log(y)) / s
+    t = u / CAUCHY_C
+    big = jnp.abs(t) > ROBUST_SMALL
+    t_safe = jnp.where(big, t, 1.0)  # double where: finite gradient at t = 0
+    factor = jnp.where(big, jnp.sqrt(jnp.log1p(t_safe * t_safe)) / jnp.abs(t_safe),
+                       1.0 - t * t / 4.0)
+    return jnp.sqrt(w) * s * u * factor
+
+
+def floor_of(values: np.ndarray, mask: np.ndarray, loss: "Loss | None" = None,
+             wi: np.ndarray | None = None, wo: np.ndarray | None = None) -> np.ndarray:
+    """What a floored loss carries in the σ slot, per channel (C,): for ``log-floor`` (and
+    by default) ε = FLOOR_FRACTION × the median of the positive fitted values (1 where a
+    channel has none); for the robust losses (``huber``, ``cauchy``: ``loss.scaled``) the
+    data's MAD scale in log space, from the directions ``wi``, ``wo``."""
+    if loss is not None and loss.scaled:
+        if wi is None or wo is None:
+            raise ValueError(f"loss '{loss.name}' needs the directions for its scale")
+        from ._inspect.local import robust_log_scale
+
+        return robust_log_scale(wi, wo, values, mask)
     v = np.where(mask & (values > 0), values, np.nan)
     with np.errstate(all="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN channel
@@ -159,6 +209,12 @@ LOSSES: dict[str, Loss] = {
              description="ln(1 + f_model cos θi) − ln(1 + f_meas cos θi) (Löw et al. 2012)"),
         Loss(name="cube-root", residual=_cube_root,
              description="(f_model cos θi)^(1/3) − (f_meas cos θi)^(1/3)"),
+        Loss(name="huber", residual=_huber, positive_data=True, floored=True, scaled=True,
+             description="Huber's robust loss on log residuals, scale = the data's MAD per "
+                         "channel (Huber 1964): outliers count linearly"),
+        Loss(name="cauchy", residual=_cauchy, positive_data=True, floored=True, scaled=True,
+             description="Cauchy (Lorentzian) robust loss on log residuals, scale = the "
+                         "data's MAD per channel: outliers count logarithmically"),
     )
 }
 

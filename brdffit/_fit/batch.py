@@ -379,8 +379,9 @@ def _fit_batch(ms: list[Measurement], vals, sig, model, shared, chunk, lanes, op
     batched = {
         "y": jnp.asarray(np.where(item_masks, vals, 1.0)),
         "sigma": jnp.asarray(
-            np.stack([np.broadcast_to(floor_of(v, k), v.shape) for v, k in zip(
-                vals, item_masks, strict=True)]) if prob.loss.floored  # the ε, as prepare
+            np.stack([np.broadcast_to(floor_of(v, k, prob.loss, g.wi, g.wo), v.shape)
+                      for v, k, g in zip(vals, item_masks, ms if len(ms) == b else [first] * b,
+                                         strict=True)]) if prob.loss.floored  # as prepare
             else np.where(item_masks, sig, 1.0) if sig is not None else np.ones_like(vals)),
         "weight": jnp.asarray(w),
         "mask": jnp.asarray(item_masks),

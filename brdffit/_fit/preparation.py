@@ -286,7 +286,8 @@ def prepare(
     wi, wo, y_d, sigma_d, cos_i_d, w_d, mask_d, rows_d = (
         aligned(measurement.wi), aligned(measurement.wo),
         aligned(y) if all_valid else aligned_where(mask, y, 1.0),
-        aligned(np.broadcast_to(floor_of(y, mask), y.shape)) if loss_obj.floored
+        aligned(np.broadcast_to(floor_of(y, mask, loss_obj, measurement.wi, measurement.wo),
+                                   y.shape)) if loss_obj.floored
         else aligned_ones(y.shape) if sigma is None
         else aligned(sigma) if all_valid else aligned_where(mask, sigma, 1.0),
         cos_i, w, mask, rows)

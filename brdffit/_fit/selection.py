@@ -296,7 +296,8 @@ def held_out_residuals(result, measurement: Measurement, loss: Loss, values: np.
     f = np.broadcast_to(f[:, None] if f.ndim == 1 else f, (n, c))
     y = np.where(values, measurement.values, 1.0)
     if getattr(loss, "floored", False):  # the sigma slot carries ε
-        eps = floor_of(measurement.values, values if fitted is None else fitted)
+        eps = floor_of(measurement.values, values if fitted is None else fitted, loss,
+                       measurement.wi, measurement.wo)
         sigma = np.broadcast_to(eps, (n, c))
     elif measurement.sigma is None:
         sigma = np.ones((n, c))
