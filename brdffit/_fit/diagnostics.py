@@ -6,6 +6,9 @@
 * :func:`systematic_residuals`: regions of the angular domain where the residuals have a
   non-zero mean, or (residuals in units of σ) a scatter far beyond the noise: where the
   model misses the data.
+* :func:`data_reciprocity`: for a fit whose residuals are systematically off, whether
+  the data themselves break reciprocity (brdffit._inspect.reciprocity): then the misfit is
+  the data's defect, and the warning says so.
 
 Every check first tests its condition for the whole batch with array operations; sentences
 are built only for the fits it holds for (most fits have none), so a batch of 10³ fits with
@@ -17,6 +20,7 @@ import statistics
 
 import numpy as np
 
+from .._inspect.remedies import reciprocity_note
 from .defaults import (
     CORRELATION_MAX,
     CORRELATION_PAIRS_NAMED,
@@ -338,3 +342,20 @@ def residual_bins(valid: np.ndarray, angles: dict[str, np.ndarray]) -> _Bins:
     """The bins :func:`systematic_residuals` sums residuals in, made from where values are
     fitted (``valid`` (B, N, C)) and the ``angles``, before the residuals are known."""
     return _Bins(np.asarray(valid, bool), [angles[k] for k in angles])
+
+
+def data_reciprocity(flagged: list[list[str]], directions, y: np.ndarray, mask: np.ndarray,
+                     channels: tuple[str, ...]) -> list[list[str]]:
+    """For a single fit (``flagged`` of length 1) whose systematic-residual check found
+    regions (``flagged[0]`` not empty), the data's own reciprocity (``directions`` (ωi, ωo)
+    (N, 3), ``y``, ``mask`` (N, C)): a sentence when they break it. Fits without such
+    warnings pay nothing (the statistic is computed only for the flagged ones)."""
+    out: list[list[str]] = [[] for _ in flagged]
+    if len(flagged) != 1 or not flagged[0] or directions is None:
+        return out
+    wi, wo = (np.asarray(a) for a in directions)
+    n = min(len(wi), y.shape[0])  # the data before padding
+    note = reciprocity_note(wi[:n], wo[:n], np.asarray(y)[:n], np.asarray(mask)[:n], channels)
+    if note is not None:
+        out[0].append(note)
+    return out

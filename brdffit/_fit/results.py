@@ -19,6 +19,7 @@ from .defaults import (
 )
 from .diagnostics import (
     cost_increases,
+    data_reciprocity,
     residual_bins,
     strong_correlations,
     systematic_residuals,
@@ -207,6 +208,8 @@ def _warnings(prob: Problem, notes: list[list[str]], out: dict, cost, corr, resi
         angles, bins = _residual_angles(prob, cos_i, wi, wo, rows), None
     checks.append(systematic_residuals(residuals, angles, prob.loss.noise_normalised,
                                        prob.channels, f, ys, bins))
+    checks.append(data_reciprocity(checks[-1], prob.directions, prob.y, prob.mask,
+                                   prob.channels))  # the data's own defect, if it is one
     return [sum(lists, []) for lists in zip(*checks, strict=True)]
 
 
