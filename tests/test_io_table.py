@@ -7,13 +7,22 @@ import pytest
 
 import brdffit as bf
 from brdffit._geometry import direction_to_spherical_portable, spherical_to_direction_np
-from brdffit._io import _table, alta, astm, blacklab, native, pabopto
+from brdffit._io import _angles, _table, alta, astm, blacklab, native, pabopto
 from brdffit._io._angles import spherical_angles
 from brdffit._io._common import HandOver
 from tests.helpers import REAL_DATA
 
 ROWS = 3000  # enough rows for several blocks of the blocked passes below
 BLOCKS_ROWS = 3 * _table.BLOCK + 5  # odd length: a partial last block
+
+
+@pytest.fixture(autouse=True)
+def compiled_for_small_files(monkeypatch):
+    """The compiled passes start at 1 MB / 20 000 rows; here they run on small files."""
+    for mod, name in ((native, "FAST_MIN_BYTES"), (astm, "FAST_MIN_BYTES"),
+                      (_table, "FAST_MIN_BYTES"), (_table, "FAST_MIN_ROWS"),
+                      (_angles, "FAST_MIN_ROWS")):  # fmt: skip
+        monkeypatch.setattr(mod, name, 0)
 
 
 def _bits_equal(a, b) -> bool:
@@ -55,7 +64,8 @@ def _same_measurement(a: bf.Measurement, b: bf.Measurement) -> None:
         assert b.sigma is None
     else:
         assert np.array_equal(a.sigma, b.sigma, equal_nan=True)
-    assert a.channels == b.channels and a.metadata == b.metadata
+    assert a.channels == b.channels
+    assert {**a.metadata, "source": None} == {**b.metadata, "source": None}
 
 
 @pytest.fixture
@@ -274,6 +284,37 @@ def test_float_text_is_shortest_and_exact():
     assert [digits(t) for t in text] == [digits(repr(v)) for v in x.tolist()]
     assert _bits_equal([float(t) for t in text], x)
     assert text[-6:] == ["0.0", "-0.0", "0.00001", "1e+16", "5e-324", "0.1"]
+
+
+def test_small_and_large_writes_have_the_same_digits(tmp_path, monkeypatch):
+    m = _measurement(n=500)
+    large, small = tmp_path / "large.csv", tmp_path / "small.csv"
+    bf.write_measurement(large, m)
+    monkeypatch.setattr(_table, "FAST_MIN_ROWS", 10**9)  # repr, element by element
+    monkeypatch.setattr(_angles, "FAST_MIN_ROWS", 10**9)
+    bf.write_measurement(small, m)
+    _same_measurement(bf.read_measurement(large), bf.read_measurement(small))
+    big_lines, small_lines = large.read_text().splitlines(), small.read_text().splitlines()
+    assert len(big_lines) == len(small_lines)
+    assert any(a != b for a, b in zip(big_lines, small_lines, strict=True))  # 1e-05 / 0.00001
+    for a, b in zip(big_lines, small_lines, strict=True):
+        if not a.startswith("#") and a != b:
+            assert [float(x) if x else None for x in a.split(",")] == [
+                float(x) if x else None for x in b.split(",")]
+
+
+def test_small_files_do_not_import_polars(tmp_path, monkeypatch):
+    import subprocess
+    import sys
+
+    path = tmp_path / "s.csv"
+    bf.write_measurement(path, _measurement(n=50, masked=False))
+    code = ("import sys, brdffit as bf; m = bf.read_measurement(sys.argv[1]); "
+            "bf.write_measurement(sys.argv[1] + '.astm', m); "
+            "print('polars' in sys.modules)")  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True,
+                         text=True, check=True)  # fmt: skip
+    assert out.stdout.strip() == "False"
 
 
 def test_hand_over_gives_its_array_once():

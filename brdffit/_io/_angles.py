@@ -18,10 +18,9 @@ below −1023) go through the element-by-element function.
 """
 
 import numpy as np
-import polars as pl
 
 from .._geometry import direction_to_spherical_portable
-from ._table import in_parallel
+from ._table import FAST_MIN_ROWS, _polars, in_parallel
 
 _VELTKAMP = 134217729.0  # 2**27 + 1: splits a float64 into two 26-bit halves (Dekker 1971)
 _MIN_EXPONENT = -1023  # frexp exponent below which CPython rescales subnormals first
@@ -104,6 +103,9 @@ def spherical_angles(*ws) -> list[tuple[np.ndarray, np.ndarray]]:
     :func:`~brdffit._geometry.direction_to_spherical_portable`. The atan2 calls of all
     arrays run in one polars query, in parallel."""
     ws = [np.asarray(w, dtype=np.float64) for w in ws]
+    if max(len(w) for w in ws) < FAST_MIN_ROWS:  # element by element: no polars import
+        return [direction_to_spherical_portable(w) for w in ws]
+    pl = _polars()
     parts = [_prepare(w) for w in ws]
     columns, fallbacks = {}, []
     for k, (x, y, z, h, rest) in enumerate(parts):

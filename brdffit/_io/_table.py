@@ -27,16 +27,26 @@ from concurrent.futures import ThreadPoolExecutor
 from typing import Any, BinaryIO
 
 import numpy as np
-import polars as pl
 
 from ._common import UTF8_BOM, UTF16_BOMS
 
 HEAD_BYTES = 1 << 20  # a file's head (metadata, header row) is read and parsed in Python
+# Below these sizes the line-by-line passes are faster than importing polars (~0.2 s), so
+# small files (most lab files) never import it.
+FAST_MIN_BYTES = 1 << 20  # file size from which a reader tries the compiled pass
+FAST_MIN_ROWS = 20_000  # rows from which a writer formats through polars
 COUNT_CHUNK = 1 << 24  # bytes per read when counting separators
 PARALLEL_MIN = 100_000  # rows from which the per-column numpy work runs in two threads
 BLOCK = 1 << 16  # rows per block of that work (a multiple of every SIMD width)
 _LF = ord("\n")
 _WHITESPACE = np.frombuffer(b" \t\n\r\x0b\x0c", dtype=np.uint8)  # str.split()'s, in ASCII
+
+
+def _polars():
+    """polars, imported on first use (small files never need it)."""
+    import polars
+
+    return polars
 
 
 def read_head(path: pathlib.Path) -> list[str] | None:
@@ -87,6 +97,7 @@ def read_csv_columns(
     has exactly ``n_fields`` fields (longer lines are already an error in polars).
     """
     names = [f"c{j}" for j in range(n_fields)]
+    pl = _polars()
     try:
         df = pl.read_csv(
             path,
@@ -119,6 +130,7 @@ def read_csv_columns(
 def _parse_separated(text: str, separator: str, n_rows: int, n_fields: int):
     """Rows of numbers separated by single ``separator`` characters, by polars; None when
     any field is not a finite number."""
+    pl = _polars()
     try:
         df = pl.read_csv(
             io.BytesIO(text.encode("ascii")),
@@ -150,7 +162,8 @@ def parse_rows(rows: list[str], n_fields: int) -> np.ndarray | None:
     per_row = np.bincount(np.cumsum(b == _LF)[starts], minlength=len(rows))
     if per_row.shape[0] != len(rows) or (per_row != n_fields).any():
         return None
-    if "  " not in text and ("\t" not in text or " " not in text):  # one separator character
+    one_separator = "  " not in text and ("\t" not in text or " " not in text)
+    if one_separator and len(text) >= FAST_MIN_BYTES:
         fast = _parse_separated(text, "\t" if "\t" in text else " ", len(rows), n_fields)
         if fast is not None:
             return fast
@@ -169,8 +182,22 @@ def write_rows(
     f: BinaryIO, columns: list[np.ndarray], valid: list[np.ndarray | None], separator: str = ","
 ) -> None:
     """Write the rows of float64 ``columns`` to the binary file ``f`` as ``\\n``-terminated
-    lines, each float the shortest decimal that reads back to it; a field is empty where
-    its ``valid`` entry is False (``valid[j]`` None: all valid)."""
+    lines, each float the shortest decimal that reads back to it (``repr`` below
+    :data:`FAST_MIN_ROWS` rows, polars' writer from there: the same digits, the exponent
+    form may differ, ``1e-05`` or ``0.00001``); a field is empty where its ``valid`` entry
+    is False (``valid[j]`` None: all valid)."""
+    n = len(columns[0]) if columns else 0
+    if n < FAST_MIN_ROWS:
+        text = []
+        for col, ok in zip(columns, valid, strict=True):
+            cells = [repr(x) for x in np.asarray(col, dtype=np.float64).tolist()]
+            if ok is not None and not ok.all():
+                for i in np.flatnonzero(~ok).tolist():
+                    cells[i] = ""
+            text.append(cells)
+        f.write("".join(separator.join(r) + "\n" for r in zip(*text, strict=True)).encode())
+        return
+    pl = _polars()
     series = []
     for j, (col, ok) in enumerate(zip(columns, valid, strict=True)):
         s = pl.Series(f"c{j}", np.asarray(col, dtype=np.float64))

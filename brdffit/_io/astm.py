@@ -44,7 +44,7 @@ from ._common import (
     read_text,
     split_lines,
 )
-from ._table import directions, read_csv_columns, read_head, write_rows
+from ._table import FAST_MIN_BYTES, directions, read_csv_columns, read_head, write_rows
 
 ANGLES = ("theta_i", "phi_i", "theta_s", "phi_s")
 THETA_MAX = np.pi / 2  # upper hemisphere
@@ -119,7 +119,7 @@ def _check_count(header: dict, n_rows: int, path) -> None:
 def _read_fast(p) -> Measurement | None:
     """The compiled pass (:mod:`._table`); None when it declines or the file is bad (the
     line-by-line pass then gives the error)."""
-    lines = read_head(p)
+    lines = read_head(p) if p.stat().st_size >= FAST_MIN_BYTES else None
     if lines is None:
         return None
     try:

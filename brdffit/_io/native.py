@@ -63,7 +63,7 @@ from ._common import (
     stored_metadata,
     to_json,
 )
-from ._table import directions, read_csv_columns, read_head, write_rows
+from ._table import FAST_MIN_BYTES, directions, read_csv_columns, read_head, write_rows
 
 FORMAT_NAME = "brdffit-csv"
 FORMAT_VERSION = 1
@@ -257,7 +257,7 @@ def _head(metadata, comments, header, header_line, has_rows, path):
 def _read_fast(p) -> Measurement | None:
     """The compiled pass (:mod:`._table`); None when it declines or the file is bad (the
     line-by-line pass then gives the error)."""
-    lines = read_head(p)
+    lines = read_head(p) if p.stat().st_size >= FAST_MIN_BYTES else None
     if lines is None:
         return None
     try:
