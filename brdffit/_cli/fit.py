@@ -98,6 +98,10 @@ def fit_cmd(
     fix: Annotated[list[str] | None, typer.Option("--fix", help=helptext.FIX,
                                                   metavar="NAME=VALUE")] = None,
     max_theta: float | None = typer.Option(None, "--max-theta", help=helptext.MAX_THETA),
+    exclude_grazing: float | None = typer.Option(None, "--exclude-grazing", metavar="DEG",
+                                                 help=helptext.EXCLUDE_GRAZING),
+    mask_outliers: bool = typer.Option(False, "--mask-outliers", help=helptext.MASK_OUTLIERS),
+    offset: bool = typer.Option(False, "--offset", help=helptext.OFFSET),
     channels: str | None = typer.Option(None, "--channels", help=helptext.CHANNELS),
     per_channel: bool = typer.Option(False, "--per-channel",
                                      help="independent fits per channel (default: shared shape)"),
@@ -151,8 +155,13 @@ def fit_cmd(
                    **error_options(error_kind, resamples, seed))
     if max_steps is not None:
         options["max_steps"] = max_steps
+    remedies = dict(exclude_grazing_deg=exclude_grazing, outliers=mask_outliers, offset=offset)
+    if batch and (exclude_grazing is not None or mask_outliers or offset):
+        fail("--exclude-grazing, --mask-outliers and --offset act on one file (inspect each "
+             "file with `brdffit inspect FILE`)")
     if auto:
-        _fit_auto(paths[0], options, criterion, output, as_json, file_format, channels, force)
+        _fit_auto(paths[0], options, criterion, output, as_json, file_format, channels, force,
+                  remedies)
         return
     if batch:
         _fit_batch(paths, cls.NAME, options, output, as_json, file_format, channels, force)
@@ -161,10 +170,13 @@ def fit_cmd(
     measurement = select(read(paths[0], file_format), channels, str(paths[0]))
     enable_compilation_cache()
     from .._fit import fit
+    from .._inspect.remedies import remedied
     from .._report import result_json_dict
 
-    with errors(), status(f"fitting {cls.NAME} to {paths[0].name}"):
-        result = fit(measurement, cls.NAME, **file_fit_options(measurement, options))
+    with errors():
+        measurement, fit_model = remedied(measurement, cls, **remedies)
+    with errors(), status(f"fitting {fit_model.NAME} to {paths[0].name}"):
+        result = fit(measurement, fit_model.NAME, **file_fit_options(measurement, options))
     data = result_json_dict(result, file=str(paths[0]))
     if out is not None:
         write_json(out, data, force)
@@ -178,28 +190,40 @@ def fit_cmd(
         fail(f"the fit did not converge: {escape(result.message)}", EXIT_NOT_CONVERGED)
 
 
-def _fit_auto(path, options, criterion, output, as_json, file_format, channels, force
-              ) -> None:
+def _fit_auto(path, options, criterion, output, as_json, file_format, channels, force,
+              remedies) -> None:
     """``fit --model auto``: compare the candidates (``AUTO_MODELS``) by ``criterion``
     (default ``AUTO_CRITERION``), print the ranking and the best fit; the JSON is the best
-    fit's, with the ranking under ``"model_selection"``."""
+    fit's, with the ranking under ``"model_selection"``. The inspection's findings are
+    printed first (on stderr) and go into the JSON under ``"inspection"``."""
     out = check_output(output, force)
     measurement = select(read(path, file_format), channels, str(path))
     enable_compilation_cache()
     from .._fit import compare
     from .._fit.selection import AUTO_CRITERION, AUTO_MODELS
+    from .._inspect import inspect
+    from .._inspect.remedies import remedied
     from .._report import result_json_dict
 
+    with errors():
+        findings = inspect(measurement).findings
+        measurement, _ = remedied(measurement, None, **{**remedies, "offset": False})
+    for f in findings:
+        err_console.print(f"inspection: {escape(f.message)} → {escape(f.advice)}",
+                          highlight=False, soft_wrap=True)
+    candidates = [m + "+offset" if remedies["offset"] else m for m in AUTO_MODELS]
     options = {k: v for k, v in options.items() if k != "fixed"}
     with errors(), status(f"fitting {len(AUTO_MODELS)} candidate models to {path.name}"):
-        comparison = compare(measurement, list(AUTO_MODELS), criterion=criterion or
+        comparison = compare(measurement, candidates, criterion=criterion or
                              AUTO_CRITERION, **file_fit_options(measurement, options))
     result = comparison.best
     selection = comparison.to_dict()
     selection.pop("results")
-    selection["candidates"] = list(AUTO_MODELS)
+    selection["candidates"] = candidates
     data = result_json_dict(result, file=str(path))
     data["model_selection"] = selection
+    data["inspection"] = [{"kind": f.kind, "message": f.message, "advice": f.advice}
+                          for f in findings]
     if out is not None:
         write_json(out, data, force)
     if as_json:

@@ -137,6 +137,11 @@ LOSS = ("residual definition: {losses} (default: {loss_with_sigma} when the file
         "residuals undershoot the diffuse level of real data)")
 FIX = "hold a parameter fixed, NAME=VALUE (per channel: NAME=V1,V2,V3); repeatable"
 MAX_THETA = "ignore samples with θi or θo beyond this angle (degrees)"
+EXCLUDE_GRAZING = ("ignore the incidence rows at θi ≥ this angle (degrees), where `brdffit "
+                   "inspect` finds the data break reciprocity")
+MASK_OUTLIERS = "ignore the values `brdffit inspect` lists as outliers (file lines)"
+OFFSET = ("add a stray-light background b/cos θi per channel to the model (fitted with its "
+          "error; the model MODEL+offset)")
 CHANNELS = "fit only these channels, comma separated (e.g. r,g,b or 550nm)"
 READ_FORMAT = "input format: {formats} (default: detected from the file)"
 WRITE_FORMAT = "output format: {write_formats} (default: from the extension)"
