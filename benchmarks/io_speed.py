@@ -33,6 +33,7 @@ import json
 import os
 import pathlib
 import platform
+import re
 import subprocess
 import sys
 import tempfile
@@ -238,8 +239,11 @@ def run_cli(folder, n: int) -> dict:
         times.append(time.perf_counter() - t)
         if p.returncode not in (0, 1):  # 1: ran, did not converge
             raise RuntimeError(f"brdffit fit failed ({p.returncode}):\n{p.stderr}")
+    fit_s = re.search(r"steps, ([0-9.]+) s", p.stdout)  # the fit's own time, as printed
+    t_read = best(lambda: bf.read_measurement(path), 1)[0]
     path.unlink()
-    return dict(cold=times[0], warm=min(times[1:]))
+    return dict(cold=times[0], warm=min(times[1:]), fit=fit_s and float(fit_s.group(1)),
+                read=t_read)
 
 
 def report(rows, memory, cli, args) -> str:
@@ -264,8 +268,11 @@ def report(rows, memory, cli, args) -> str:
                   f"of which anonymous {memory['peak_anon'] / 1e6:.1f} MB "
                   f"({memory['peak_anon'] / memory['returned']:.2f}×)."]  # fmt: skip
     if cli:
-        lines += ["", f"`brdffit fit merl.csv` ({MERL_N:,} rows, 1 channel): cold cache "
-                  f"{cli['cold']:.2f} s, warm cache {cli['warm']:.2f} s wall."]  # fmt: skip
+        lines += ["", f"`brdffit fit merl.csv` ({MERL_N:,} rows, 1 channel, Cook–Torrance data as "
+                  f"benchmarks/fit_speed.py makes them): empty cache {cli['cold']:.2f} s, warm "
+                  f"cache {cli['warm']:.2f} s wall; of the warm run the fit itself (as it "
+                  f"prints) {cli['fit']} s; reading the file in this process "
+                  f"{cli['read']:.2f} s."]  # fmt: skip
     return "\n".join(lines) + "\n"
 
 
