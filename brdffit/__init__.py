@@ -191,8 +191,8 @@ _EXPORTS.update(
 )
 # measurement quality checks
 _EXPORTS.update(dict.fromkeys(["Finding", "InspectionReport", "inspect"], "_inspect"))
-# measurement quality checks
-_EXPORTS.update(dict.fromkeys(["Finding", "InspectionReport", "inspect"], "_inspect"))
+_EXPORTS.update(dict.fromkeys(["exclude_grazing", "mask_outliers"], "_inspect.remedies"))
+_EXPORTS.update(dict.fromkeys(["with_offset"], "_models.offset"))
 # fitting
 _EXPORTS.update(dict.fromkeys(["compare", "fit", "fit_many"], "_fit"))
 _EXPORTS.update(dict.fromkeys(["ChannelStack", "ScaledBRDF"], "_models"))
@@ -267,8 +267,6 @@ if TYPE_CHECKING:  # static analysers and IDEs see the real imports
     )
     from ._export import EXPORT_TARGETS, export
     from ._fit import compare, fit, fit_many
-    from ._inspect import Finding, InspectionReport, inspect
-    from ._inspect import Finding, InspectionReport, inspect
     from ._fresnel import (
         f0_from_eta,
         fresnel_conductor,
@@ -290,6 +288,8 @@ if TYPE_CHECKING:  # static analysers and IDEs see the real imports
         spherical_to_direction,
         to_half_diff,
     )
+    from ._inspect import Finding, InspectionReport, inspect
+    from ._inspect.remedies import exclude_grazing, mask_outliers
     from ._io import (
         FORMATS,
         FormatError,
@@ -338,6 +338,7 @@ if TYPE_CHECKING:  # static analysers and IDEs see the real imports
         model_class,
     )
     from ._models.extra import TRUTHS, AnisotropicWard, RetroReflective, SumBRDF, TwoLobe
+    from ._models.offset import with_offset
     from ._plot import (
         plot_correlation,
         plot_in_plane,
