@@ -48,7 +48,6 @@ from .defaults import (
     BOOTSTRAP_RESAMPLES,
     BOOTSTRAP_SEED,
     CHI2_ALPHA,
-    CLUSTER_BLOCK,
     CLUSTER_MIN_GROUPS,
     CR3_MAX_GROUPS,
     DIRECTION_DECIMALS,
@@ -129,7 +128,7 @@ def cluster_labels(measurement: Measurement, opts: ErrorOptions, fitted: np.ndar
 
 # --- the Jacobian at the optimum ------------------------------------------------------------
 def _jacobian(cfg: _Config, base, d: _Data, wi, wo, x):
-    """(J = ∂r/∂x (N·C, P), r (N, C)) of the loss's residuals at physical ``x``, 0 where a
+    """(J = ∂r/∂x (N, C, P), r (N, C)) of the loss's residuals at physical ``x``, 0 where a
     value is not fitted: assembled as :func:`~.normal._normal_block` assembles JᵀJ, from
     the slot tangents (closed form for lobe models) and the loss's elementwise slope."""
     d = _with_geometry(d, wi, wo)
@@ -145,11 +144,29 @@ def _jacobian(cfg: _Config, base, d: _Data, wi, wo, x):
         t = w * T[k]
         for j in range(s.size):
             cols.append(t if not s.channelled else jnp.where(jnp.arange(c) == j, t, 0.0))
-    J = jnp.stack(cols, axis=-1).reshape(-1, len(cols))
+    J = jnp.stack(cols, axis=-1)
     return jnp.where(jnp.isfinite(J), J, 0.0), r
 
 
-_jacobian_jit = filter_jit(_jacobian)
+def _robust_sums(cfg: _Config, base, d: _Data, wi, wo, x, labels, n_segments: int,
+                 per_cluster: bool) -> dict:
+    """What the robust covariances need, as P × P (or G × P) sums, computed by XLA next to
+    J (large host matrix products would leave numpy's BLAS to run them): A = JᵀJ, the HC
+    meat Σᵢ sᵢsᵢᵀ, the cluster scores S_g and, with ``per_cluster``, A_g = J_gᵀJ_g, over
+    ``n_segments`` segments (labels −1, samples without a fitted value, are dropped)."""
+    J, r = _jacobian(cfg, base, d, wi, wo, x)
+    p = J.shape[-1]
+    Jf = J.reshape(-1, p)
+    sv = Jf * r.reshape(-1, 1)  # each value's score
+    seg = jnp.where(labels >= 0, labels, n_segments)  # out of range: dropped
+    out = {"A": Jf.T @ Jf, "meat": sv.T @ sv,
+           "S": jax.ops.segment_sum(sv.reshape(J.shape).sum(axis=1), seg, n_segments)}
+    if per_cluster:
+        out["Ag"] = jax.ops.segment_sum(jnp.einsum("ncp,ncq->npq", J, J), seg, n_segments)
+    return out
+
+
+_robust_sums_jit = filter_jit(_robust_sums)
 
 
 def _bread(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -184,47 +201,32 @@ def robust_covariance(prob: Problem, x: np.ndarray, kind: str, labels: np.ndarra
     −1 for samples without a fitted value). ``correction`` of the cluster estimator:
     ``"CR3"`` (what ``errors="cluster"`` uses; CR1 beyond CR3_MAX_GROUPS clusters, where
     the two agree and G solves would cost more than the fit) or ``"CR1"``."""
-    n_rows, c = prob.mask.shape
-    J, r = _jacobian_jit(prob.cfg, prob.base, prob.data, prob.wi, prob.wo, jnp.asarray(x))
-    J, r = np.asarray(J), np.asarray(r)
-    A = J.T @ J
+    cr3 = kind == "cluster" and correction == "CR3" and n_groups <= CR3_MAX_GROUPS
+    # segments: G rounded up to a power of two (at least 16), so that files with 7, 13 or 16
+    # incidence directions share one compiled program; beyond CR3, one per sample row
+    n_seg = (max(16, 1 << (int(n_groups) - 1).bit_length()) if n_groups <= CR3_MAX_GROUPS
+             else prob.mask.shape[0])
+    sums = _robust_sums_jit(prob.cfg, prob.base, prob.data, prob.wi, prob.wo, jnp.asarray(x),
+                            jnp.asarray(labels), int(n_seg), bool(cr3))
+    A = np.asarray(sums["A"])
     inv, ident = _bread(A)
     n, p = int(np.count_nonzero(prob.mask)), prob.cfg.n_free
-    s = J * r.reshape(-1, 1)  # each value's score Jᵢ rᵢ (N·C, P)
     if kind == "sandwich":
         factor = n / max(n - p, 1)
-        return _sandwich(inv, ident, s.T @ s, factor), {
+        return _sandwich(inv, ident, np.asarray(sums["meat"]), factor), {
             "correction": "HC1: n/(n − P)", "factor": factor}
-    keep = labels >= 0
-    S = np.zeros((n_groups, p))
-    # a sample's channels belong to its cluster
-    np.add.at(S, labels[keep], s.reshape(n_rows, c, p).sum(axis=1)[keep])
-    if correction == "CR1" or n_groups > CR3_MAX_GROUPS:
+    S = np.asarray(sums["S"])[:n_groups]
+    if not cr3:
         factor = n_groups / (n_groups - 1) * (n - 1) / max(n - p, 1)
         return _sandwich(inv, ident, S.T @ S, factor), {
             "correction": "CR1: G/(G − 1) · (n − 1)/(n − P)", "factor": factor}
-    Ag = _cluster_normal_matrices(J.reshape(n_rows, c, p), labels, n_groups)
     factor = (n_groups - 1) / n_groups
-    d = _deletion_steps(A, Ag, S, ident)
+    d = _deletion_steps(A, np.asarray(sums["Ag"])[:n_groups], S, ident)
     cov = np.full((p, p), np.inf)
     ok = np.ix_(ident, ident)
     cov[ok] = (factor * d.T @ d)[ok]
     return cov, {"correction": "CR3: (G − 1)/G · Σ_g δ_g δ_gᵀ, δ_g = (A − A_g)⁻¹ S_g",
                  "factor": factor}
-
-
-def _cluster_normal_matrices(J: np.ndarray, labels: np.ndarray, n_groups: int
-                             ) -> np.ndarray:
-    """A_g = J_gᵀ J_g (G, P, P) of each cluster from J (N, C, P), in blocks of rows (the
-    per-sample outer products are never all stored)."""
-    p = J.shape[-1]
-    Ag = np.zeros((n_groups, p, p))
-    for lo in range(0, J.shape[0], CLUSTER_BLOCK):
-        lab = labels[lo : lo + CLUSTER_BLOCK]
-        keep = lab >= 0
-        blk = J[lo : lo + CLUSTER_BLOCK][keep]
-        np.add.at(Ag, lab[keep], np.einsum("ncp,ncq->npq", blk, blk))
-    return Ag
 
 
 def _deletion_steps(A: np.ndarray, Ag: np.ndarray, S: np.ndarray, ident: np.ndarray
@@ -236,13 +238,11 @@ def _deletion_steps(A: np.ndarray, Ag: np.ndarray, S: np.ndarray, ident: np.ndar
     d = np.zeros((g, p))
     ok = np.flatnonzero(ident)
     M = A[np.ix_(ok, ok)][None] - Ag[:, ok][:, :, ok]
-    for lo in range(0, g, CLUSTER_BLOCK):
-        m, rhs = M[lo : lo + CLUSTER_BLOCK], S[lo : lo + CLUSTER_BLOCK][:, ok]
-        try:
-            d[lo : lo + CLUSTER_BLOCK, ok] = np.linalg.solve(m, rhs[..., None])[..., 0]
-        except np.linalg.LinAlgError:  # a singular A − A_g: its least-squares step
-            d[lo : lo + CLUSTER_BLOCK, ok] = np.stack([
-                np.linalg.lstsq(mi, ri, rcond=None)[0] for mi, ri in zip(m, rhs, strict=True)])
+    try:
+        d[:, ok] = np.linalg.solve(M, S[:, ok][..., None])[..., 0]
+    except np.linalg.LinAlgError:  # a singular A − A_g: its least-squares step
+        d[:, ok] = np.stack([np.linalg.lstsq(mi, ri, rcond=None)[0]
+                             for mi, ri in zip(M, S[:, ok], strict=True)])
     return d
 
 
