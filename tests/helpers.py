@@ -81,7 +81,15 @@ FIT_TRUTHS = {
     "lafortune-retro": {"kd": 0.3, "ks1": 0.4, "n1": 40.0, "cxy1": 1.0, "ks2": 0.2,
                         "n2": 8.0, "cxy2": 0.8},
     "abc": {"kd": 0.3, "ks": 0.6, "b": 150.0, "c": 1.2, "eta": 1.5},
+    "coated-diffuse": {"kd": 0.4, "ks": 0.5, "eta": 1.5, "alpha": 0.1, "gamma": 1.8},
+    "car-paint": {"kd": 0.15, "ks1": 0.2, "ks2": 0.3, "ks3": 0.2, "eta": 1.5, "alpha1": 0.03,
+                  "gamma1": 2.2, "alpha2": 0.12, "alpha3": 0.4},
+    "coated-conductor": {"ks1": 0.3, "ks2": 0.6, "alpha1": 0.05, "eta": 1.5, "alpha2": 0.25,
+                         "eta_base": 0.3, "kappa": 3.0},
 }
+# Layered models (a coat over refracted lobes, brdffit/_models/coat.py): their noise-free
+# recovery fits compile for ~40 s each, so they run with the slow tests.
+LAYERED_MODELS = ("car-paint", "coated-conductor")
 # The card's hand-written families; the golden files and the scipy cross-check on real files
 # cover these and a few composed ones (GOLDEN_MODELS, SCIPY_CHECKED_MODELS), the composed
 # families' own tests the rest (a scipy multi-start over 4–6 shape parameters takes minutes;

@@ -11,7 +11,13 @@ import numpy as np
 import pytest
 
 import brdffit
-from tests.helpers import FIT_PAD_MONO, FIT_PAD_RGB, FIT_TRUTHS, RECOVERY_NOISE_FREE
+from tests.helpers import (
+    FIT_PAD_MONO,
+    FIT_PAD_RGB,
+    FIT_TRUTHS,
+    LAYERED_MODELS,
+    RECOVERY_NOISE_FREE,
+)
 
 N = 800
 PLAN = brdffit.random_pairs(N, seed=11, theta_max_deg=80.0)
@@ -54,7 +60,9 @@ def assert_recovered(res: brdffit.FitResult, truth: dict, tol: float = RECOVERY_
         np.testing.assert_allclose(got, v, rtol=tol, err_msg=f"{res.model_name}.{k}")
 
 
-@pytest.mark.parametrize("name", list(brdffit.MODELS))
+@pytest.mark.parametrize("name", [
+    pytest.param(n, marks=pytest.mark.slow) if n in LAYERED_MODELS else n
+    for n in brdffit.MODELS])
 def test_noise_free_recovery_every_model(name):
     assert name in FIT_TRUTHS, f"add a truth for the new model '{name}' to FIT_TRUTHS"
     res = fit(simulated(name), name)
@@ -63,7 +71,8 @@ def test_noise_free_recovery_every_model(name):
     assert res.n_samples == N and res.n_params == len(FIT_TRUTHS[name])
     assert res.cost < 1e-12
     if name != "lambert":  # lambert has no shape parameter, so no multi-start
-        assert res.n_starts == brdffit._fit.defaults.N_STARTS
+        cls = brdffit.model_class(name)
+        assert res.n_starts == (getattr(cls, "N_STARTS", None) or brdffit._fit.defaults.N_STARTS)
 
 
 @pytest.mark.parametrize("name", ["cook-torrance", "phong", "torrance-sparrow"])

@@ -84,6 +84,11 @@ def _eta_from_f0(f0) -> np.ndarray:
     return (1.0 + r) / (1.0 - r)
 
 
+def options_fresnel(options) -> bool:
+    """Whether a lobe's options name a Fresnel choice."""
+    return bool({"dielectric", "schlick", "conductor", "no-fresnel"} & set(options))
+
+
 def pieces(result: FitResult) -> list[Piece]:
     """The fitted model of ``result`` as renderer blocks (see the module docstring)."""
     model = result.model
@@ -133,15 +138,15 @@ def _term_piece(bt, v: dict, ch) -> Piece:
                  else (_scalar(local["alpha"]),) * 2)
         fresnel, eta, k = "dielectric", None, None
         if "conductor" in options:
-            fresnel, eta, k = "conductor", ch(local["eta"]), ch(local["kappa"])
-        elif "no-fresnel" in options:
+            metal = local.get("eta_base", local.get("eta"))  # under a coat: its own index
+            fresnel, eta, k = "conductor", ch(metal), ch(local["kappa"])
+        elif "no-fresnel" in options or ("refracted" in options and not options_fresnel(options)):
             fresnel = "none"
         elif "schlick" in options:
             eta = ch(_eta_from_f0(local["f0"]))
         else:
             eta = ch(local["eta"])
-        same = "schlick" not in options and "v-cavity" not in options \
-            and "tangent" not in options
+        same = not {"schlick", "v-cavity", "tangent", "refracted"} & set(options)
         return Piece("lobe", amp, key, same_form=same, dist=base.removesuffix("-aniso"),
                      alpha=alpha, anisotropic=aniso, fresnel=fresnel, eta=eta, k=k,
                      height_correlated="separable" not in options)

@@ -48,6 +48,11 @@ class ComposedBRDF(AbstractBRDF):
     # Lobes of one kind, each as (amplitude, its numbered shape parameters…): the same BRDF
     # with them exchanged, so fits report them ordered by the first shape parameter.
     EXCHANGEABLE: ClassVar[tuple[tuple[tuple[str, ...], ...], ...]] = ()
+    # Default solver starts from the start grid, when the fit's default is not enough: a
+    # coat with refracted flake lobes has optima the default 4 starts miss (cayman 470 nm:
+    # 4 starts end at cost 84.4, 8 at 62.8 = a 128-start scipy fit's; benchmarks/README.md,
+    # "Layered models").
+    N_STARTS: ClassVar[int | None] = None
 
     def term_values(self, g: Geometry) -> list[Array]:
         """Each term's a_t · S_t (N,) or (N, C), not masked."""
@@ -65,6 +70,7 @@ class ComposedBRDF(AbstractBRDF):
 
 
 _CLASSES: dict[str, type[ComposedBRDF]] = {}
+LAYERED_STARTS = 8  # see ComposedBRDF.N_STARTS
 
 
 def _bind(spec: str) -> tuple[tuple[BoundTerm, ...], tuple[Param, ...]]:
@@ -133,6 +139,7 @@ def compose(spec: str, name: str | None = None) -> type[ComposedBRDF]:
         REFERENCE="; ".join(dict.fromkeys(bt.term.reference for bt in bound)),
         RECIPROCAL=all(bt.term.reciprocal for bt in bound),
         EXCHANGEABLE=_exchangeable(bound),
+        N_STARTS=LAYERED_STARTS if any("refracted" in bt.term.key for bt in bound) else None,
     )
     cls = type(f"ComposedBRDF[{key}]", (ComposedBRDF,), namespace)
     _CLASSES[key] = cls

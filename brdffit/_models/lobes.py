@@ -14,6 +14,12 @@ per unit ks. Options (``ggx:schlick:separable``):
   (eq. 98, Mitsuba's and pbrt-v3's), ``v-cavity`` (P37, Cook–Torrance's; isotropic lobes).
 * Anisotropic lobes: ``tangent`` adds φt, the angle of the x roughness axis from the data's
   x axis (when the sample's frame is unknown).
+* ``refracted``: the lobe lies under a smooth dielectric coat of index η (shared with the
+  coat's other terms) and is evaluated on the refracted directions, times the coat's
+  transmittance in and out over η² (:mod:`brdffit._models.coat`): a car paint's flakes, a
+  lacquered metal. Its own Fresnel term defaults to ``no-fresnel`` (the flakes'
+  reflectance is in ks); ``conductor`` gives the base metal its own η_base + iκ (relative to
+  the coat); ``dielectric`` needs ``own-fresnel`` (its index η_base, numbered per lobe).
 """
 
 import math
@@ -36,6 +42,7 @@ from .._microfacet import (
     v_cavity_g,
 )
 from .base import clamp_cos
+from .coat import refracted
 from .microfacet import ETA
 from .terms import Term, TermKind, exclusive, register
 
@@ -79,7 +86,20 @@ def _rotated(x, y, phi):
 
 def _microfacet_term(name: str, options: tuple[str, ...], *, aniso: bool, dist: str,
                      reference: str) -> Term:
-    fparams, fresnel, fformula = fresnel_choice(options, name)
+    under = "refracted" in options
+    fparams, fresnel, fformula = fresnel_choice(
+        options if not under or any(o in FRESNEL for o in options)
+        else (*options, "no-fresnel"), name)
+    if under and "dielectric" in options and "own-fresnel" in options:  # apart from the coat's
+        fparams = (ETA.replace(name="eta_base", description="the base's index relative to "
+                               "the coat"),)
+        fresnel = lambda c, v: fresnel_dielectric(c, v["eta_base"])  # noqa: E731
+        fformula = "F = F_dielectric(η_base)"
+    if under and "conductor" in options:  # the base metal's index, apart from the coat's η
+        fparams = (ETA_METAL.replace(name="eta_base", description="real part of the base "
+                                     "metal's index η + iκ relative to the coat"), KAPPA)
+        fresnel = lambda c, v: fresnel_conductor(c, v["eta_base"], v["kappa"])  # noqa: E731
+        fformula = "F = F_conductor(η_base + iκ)"
     masking = exclusive(options, MASKING, "height-correlated", name)
     if masking == "v-cavity" and aniso:
         raise ValueError(f"term '{name}': v-cavity masking is isotropic; use Smith masking")
@@ -91,6 +111,12 @@ def _microfacet_term(name: str, options: tuple[str, ...], *, aniso: bool, dist: 
         shape_params = (ALPHA,) + ((GAMMA,) if dist == "gtr" else ())
 
     def shape(g, v):
+        if under:  # evaluated inside the coat (brdffit._models.coat)
+            g, through = refracted(g, v["eta"])
+            return through * lobe(g, v)
+        return lobe(g, v)
+
+    def lobe(g, v):
         ci, co = g.cos_theta_i, g.cos_theta_o
         if aniso:
             phi = v.get("phi_t", 0.0)
@@ -118,6 +144,14 @@ def _microfacet_term(name: str, options: tuple[str, ...], *, aniso: bool, dist: 
     g_text = {"height-correlated": "G = 1/(1 + Λi + Λo)",
               "separable": "G = 1/((1 + Λi)(1 + Λo))", "v-cavity": "G = V-cavity (P37)"}
     shared = frozenset() if "own-fresnel" in options else frozenset(p.name for p in fparams)
+    if under:
+        if any(p.name == "eta" for p in fparams) and "own-fresnel" not in options:
+            raise ValueError(f"term '{name}:refracted': its Fresnel parameter would be the "
+                             "coat's η; add ':own-fresnel', or use no-fresnel (the default) "
+                             "or conductor")
+        fparams = fparams + (ETA,)
+        shared = shared | {"eta"}
+        fformula += "; under a coat of index η: × T(θi) T(θo)/η², on (ωi', ωo')"
     return Term(
         key=":".join((name, *sorted(options))), kind="lobe", params=shape_params + fparams,
         shape=shape, shared=shared, isotropic=not aniso, reference=reference,
@@ -125,7 +159,7 @@ def _microfacet_term(name: str, options: tuple[str, ...], *, aniso: bool, dist: 
                 f", {g_text[masking]}, {fformula}")
 
 
-_COMMON = FRESNEL + ("own-fresnel",)
+_COMMON = FRESNEL + ("own-fresnel", "refracted")
 _ISO = _COMMON + MASKING
 _ANISO = _COMMON + ("height-correlated", "separable", "tangent")
 

@@ -31,6 +31,11 @@ COMBINATIONS: dict[str, str] = {
     "oren-nayar-ggx": "oren-nayar+ggx",
     "coated-ggx": "fresnel-diffuse+ggx",
     "coated-2ggx": "fresnel-diffuse+ggx+ggx",
+    # layered: a clear coat (its GTR lobe, index η) over a Fresnel-transmitted diffuse base
+    # and flakes (Beckmann lobes on the refracted directions), or over a metal
+    "coated-diffuse": "fresnel-diffuse+gtr",
+    "car-paint": "fresnel-diffuse+gtr+beckmann:refracted+beckmann:refracted",
+    "coated-conductor": "ggx+ggx:conductor:refracted",
 }
 COMBINATIONS.update(OTHER_COMBINATIONS)
 MODELS.update({name: compose(spec, name) for name, spec in COMBINATIONS.items()})

@@ -153,6 +153,21 @@ PRESETS: dict[str, Preset] = {
             "Cook & Torrance 1982 eq. 6 (two Beckmann lobes)",
         ),
         Preset(
+            "car-paint",
+            "red metallic car paint: a clear coat (sharp GTR lobe, η = 1.5) over a red "
+            "Fresnel-transmitted base and two sparkle-free Beckmann flake lobes under the coat",
+            "car-paint",
+            {
+                "kd": Step(0.02, 0.22, 590.0, 20.0),
+                "ks1": 0.12, "alpha1": 0.02, "gamma1": 2.4, "eta": 1.5,
+                "ks2": Step(0.02, 0.25, 590.0, 20.0), "alpha2": 0.15,
+                "ks3": Step(0.01, 0.12, 590.0, 20.0), "alpha3": 0.45,
+            },
+            "hemispherical",
+            "Günther, Chen, Goesele, Wald & Seidel 2005 (car paint: coat, base, flakes); "
+            "docs/physics.md, Coated materials",
+        ),
+        Preset(
             "retroreflector",
             "retroreflective sheeting (road sign): Lambertian base and a back-scatter lobe",
             "retroreflective",
