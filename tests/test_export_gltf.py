@@ -204,14 +204,16 @@ def test_start_mapping_of_two_lobes_a_conductor_and_a_coated_diffuse():
     assert start["roughnessFactor"] == pytest.approx(math.sqrt(0.3))
     assert start["clearcoatFactor"] == pytest.approx(0.5)  # ks₂ F(0°; 1.5) / 0.04
     assert any("clear coat" in n for n in notes) and any("Lambertian" in n for n in notes)
-    metal = fake_result("lambert+ggx:conductor", "rgb", kd=0.1, ks=1.0, alpha=0.2, eta=0.2,
-                        kappa=3.9)
-    mat, start, notes = gltf.build(metal)
-    assert start["metallicFactor"] == 1.0
-    assert "specularFactor" not in {s.name for s in mat.slots}
     f0 = ((0.2 - 1) ** 2 + 3.9**2) / ((0.2 + 1) ** 2 + 3.9**2)  # conductor F at normal
-    assert start["baseColorFactor"][0] == pytest.approx(f0)
-    assert any("no diffuse" in n for n in notes)
+    for kd in (0.0, 0.1):  # a metal; a metal blended with a diffuse dielectric
+        metal = fake_result("lambert+ggx:conductor", "rgb", kd=kd, ks=1.0, alpha=0.2, eta=0.2,
+                            kappa=3.9)
+        mat, start, notes = gltf.build(metal)
+        slots = {s.name for s in mat.slots}
+        assert start["metallicFactor"] == pytest.approx(f0 / (f0 + kd))
+        assert start["baseColorFactor"][0] == pytest.approx(min(f0 + kd, 0.999))
+        assert ("metallicFactor" in slots) == ("specularFactor" in slots) == (kd > 0)
+        assert any("blends the metal" in n for n in notes) == (kd > 0)
     spectral = fake_result("lambert+ggx", ("450nm", "550nm", "650nm"), kd=[0.1, 0.3, 0.5],
                            ks=0.4, alpha=0.2, eta=1.5)
     _, start, _ = gltf.build(spectral)

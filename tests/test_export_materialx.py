@@ -93,7 +93,7 @@ def np_closure(F, alpha, weight, L, V, H, F0, F90):
     return response / NdotL, 1 - dir_albedo * weight
 
 
-def openpbr_numpy(L, V, p, metal, coat):
+def openpbr_numpy(L, V, p, metal, coat, blend=False):
     H = (L + V) / np.linalg.norm(L + V, axis=-1, keepdims=True)
     VdotH = np.clip(np.sum(V * H, -1), EPS, 1)[:, None]
     c = p["coat_weight"] if coat else 0.0
@@ -103,7 +103,7 @@ def openpbr_numpy(L, V, p, metal, coat):
     if metal:
         F = np_hoffman(VdotH, base, np.asarray(p["specular_color"]))
         substrate, _ = np_closure(F, r_eff**2, p["specular_weight"], L, V, H, base, 1.0)
-    else:
+    if blend or not metal:
         ratio = p["specular_ior"] / p["coat_ior"]
         eta_s = (1 - c) * p["specular_ior"] + c * (ratio if ratio > 1 else 1 / ratio)
         f0 = np.clip(p["specular_weight"] * ((eta_s - 1) / (eta_s + 1)) ** 2, 0, 0.99999)
@@ -112,7 +112,9 @@ def openpbr_numpy(L, V, p, metal, coat):
                              ((eta_m - 1) / (eta_m + 1)) ** 2, 1.0)
         # mx_oren_nayar_compensated_diffuse at roughness 0: A = 1, E_V = E_L = avg = 1
         diffuse = (base + base**2 * EPS * EPS / EPS) / math.pi
-        substrate = spec * np.asarray(p["specular_color"]) + t * diffuse
+        dielectric = spec * np.asarray(p["specular_color"]) + t * diffuse
+        m = p["base_metalness"] if blend else 0.0
+        substrate = m * substrate + (1 - m) * dielectric if blend else dielectric
     if not coat:
         f = substrate
     else:
@@ -128,14 +130,37 @@ P = {"base_weight": 1.0, "base_color": [0.6, 0.3, 0.1], "base_diffuse_roughness"
      "coat_color": [1.0] * 3, "coat_roughness": 0.2, "coat_ior": 1.45, "coat_darkening": 0.0}
 
 
-@pytest.mark.parametrize("metal,coat", [(False, True), (True, True), (False, False)],
-                         ids=["dielectric-coated", "metal-coated", "dielectric"])
-def test_evaluation_is_materialx_glsl_transcribed(metal, coat):
-    material = mxe.OpenPbrMaterial("materialx", (), mxe.RGB, (), metal=metal, coat=coat)
+@pytest.mark.parametrize("metal,blend,coat", [(False, False, True), (True, False, True),
+                                              (True, True, True), (False, False, False)],
+                         ids=["dielectric-coated", "metal-coated", "blend-coated", "dielectric"])
+def test_evaluation_is_materialx_glsl_transcribed(metal, blend, coat):
+    material = mxe.OpenPbrMaterial("materialx", (), mxe.RGB, (), metal=metal, blend=blend,
+                                   coat=coat)
     wi, wo = random_hemisphere_pairs(3000, 21, lift=0.02)
     p = {**P, "specular_ior": 1.3} if coat else P  # η/η_c < 1: the other branch of the fix
+    p = {**p, "base_metalness": 0.35} if blend else p
     ours = material_function(material, p)(wi, wo)
-    assert rel(ours, openpbr_numpy(wi, wo, p, metal, coat)) <= EXACT
+    assert rel(ours, openpbr_numpy(wi, wo, p, metal, coat, blend)) <= EXACT
+
+
+def test_start_mapping_of_a_conductor_with_and_without_diffuse():
+    f0 = ((0.2 - 1) ** 2 + 3.9**2) / ((0.2 + 1) ** 2 + 3.9**2)  # conductor F at normal
+    for kd in (0.0, 0.1):
+        result = fake_result("lambert+ggx:conductor", "rgb", kd=kd, ks=1.0, alpha=0.2,
+                             eta=0.2, kappa=3.9)
+        material, start, notes = mxe.build(result)
+        assert material.metal and material.blend == (kd > 0)
+        assert start["base_metalness"] == pytest.approx(f0 / (f0 + kd))
+        assert ("base_metalness" in {s.name for s in material.slots}) == (kd > 0)
+        # the F82 tint: F(82°) = tint · Schlick(82°; F0)
+        c = 1 / 7
+        ct = np.sqrt(1 - (1 - c * c) / complex(0.2, 3.9) ** 2)
+        n = complex(0.2, 3.9)
+        rs = (c - n * ct) / (c + n * ct)
+        rp = (n * c - ct) / (n * c + ct)
+        f82 = (abs(rs) ** 2 + abs(rp) ** 2) / 2
+        tint = f82 / (f0 + (1 - f0) * (1 - c) ** 5)
+        assert start["specular_color"][0] == pytest.approx(min(tint, 0.999))
 
 
 def _albedos_by_quadrature(alphas, mus):

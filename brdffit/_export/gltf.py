@@ -42,7 +42,9 @@ dielectric lobe ks, α, η     † ``roughnessFactor`` = √α; ``KHR_materials_
 lobe without Fresnel ks      ior = 1.5, ``specularColorFactor`` = ks / (max ks · 0.04):
                              f0 = f90 = ks
 conductor lobe η + iκ, ks    ``metallicFactor`` = 1 (held), † ``baseColorFactor`` =
-                             ks F(0°; η, κ) (Schlick's F0); the diffuse term is dropped
+                             ks F(0°; η, κ) (Schlick's F0)
+conductor lobe and diffuse   † ``metallicFactor`` = F0/(F0 + kd) (channel means),
+                             † ``baseColorFactor`` = F0 + kd, † ``specularFactor`` from 0
 a second, narrower lobe      † ``KHR_materials_clearcoat``: ``clearcoatRoughnessFactor`` = √α₂,
                              ``clearcoatFactor`` = ks₂ F(0°)/0.04, clipped to [0, 1]
 anisotropic α (αx, αy)       √(αx αy) (no ``KHR_materials_anisotropy``)
@@ -261,12 +263,19 @@ def build(result) -> tuple[GltfMaterial, dict, list[str]]:
     p = lay.lobe
     if p is not None:
         v["roughnessFactor"] = math.sqrt(p.alpha)
-    if metal:
+    blend = metal and bool(np.any(lay.diffuse > 0))
+    if metal and not blend:
         v["metallicFactor"] = 1.0
         v["baseColorFactor"] = p.f0
-        if np.any(lay.diffuse > 0):
-            notes.append("a metal (metallicFactor 1) has no diffuse term: the fitted "
-                         "diffuse term is not exported")
+    elif blend:  # metal and dielectric share baseColor: m base ≈ F0, (1 − m) base ≈ kd
+        f0, kd = float(np.mean(p.f0)), float(np.mean(lay.diffuse))
+        v["metallicFactor"] = f0 / (f0 + kd)
+        v["baseColorFactor"] = p.f0 + lay.diffuse
+        v["specularFactor"] = 0.0  # the dielectric's own lobe: none fitted
+        slots += [Slot("metallicFactor", 0.0, 1.0, False), Slot("specularFactor", 0.0, 1.0,
+                                                                 False)]
+        notes.append("a conductor lobe with a diffuse term: metallicFactor blends the metal "
+                     "and a dielectric sharing baseColor (refitted)")
     else:
         if p is not None and p.fresnel == "dielectric":
             v["ior"] = float(np.clip(p.eta, *IOR_RANGE))
@@ -281,7 +290,7 @@ def build(result) -> tuple[GltfMaterial, dict, list[str]]:
         sc_max = min(1.0 / f0_from_ior(v["ior"]), SPECULAR_COLOR_MAX)
         slots += [Slot("specularFactor", 0.0, 1.0, False),
                   Slot("specularColorFactor", 0.0, sc_max, True)]
-    parts = [Part("lobe")] if metal else [Part("diffuse"), Part("lobe")]
+    parts = [Part("lobe")] if metal and not blend else [Part("diffuse"), Part("lobe")]
     if lay.coat is not None:
         parts.append(Part("clearcoat"))
         v["clearcoatRoughnessFactor"] = math.sqrt(lay.coat.alpha)

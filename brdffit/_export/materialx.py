@@ -53,6 +53,8 @@ dielectric lobe ks, α, η     † ``specular_roughness`` = √α, † ``specula
 lobe without Fresnel ks      † ``specular_ior`` = (1 + √ks)/(1 − √ks) (F0 = ks), color 1
 conductor lobe η + iκ, ks    ``base_metalness`` = 1 (held), † ``base_color`` = ks F(0°),
                              † ``specular_color`` = F(82°)/Schlick(82°) (the F82 tint)
+conductor lobe and diffuse   † ``base_metalness`` = F0/(F0 + kd) (channel means),
+                             † ``base_color`` = F0 + kd, † ``specular_ior`` from 1.5
 a second, narrower lobe      † ``coat_weight`` = ks₂, † ``coat_roughness`` = √α₂,
                              † ``coat_ior`` = η₂ (1.5 for a lobe without dielectric Fresnel)
 spectral or one-channel fit  linear sRGB colours; the lobes' reflectances F(0°), F(82°) are
@@ -161,14 +163,16 @@ class OpenPbrMaterial:
     """OpenPBR Surface as MaterialX's GLSL evaluates it (see the module docstring), with the
     interface of :class:`~brdffit._export.material.RendererMaterial`: ``evaluate(values, g)``
     → (N, 3) f_r in 1/sr (no cosine, 0 below the horizon); ``values`` keyed by the shader's
-    input names (colours (3,)), :data:`FIXED` among them. ``base_metalness`` is 0 or 1 (the
-    flag ``metal``) and ``coat_darkening`` 0, as brdffit writes them."""
+    input names (colours (3,)), ``FIXED`` among them. ``base_metalness`` is read only when
+    ``blend`` (else it is 1 if ``metal``, 0 if not), ``coat_darkening`` is 0, as brdffit
+    writes them."""
 
     target: str
     components: tuple[Part, ...]
     channels: tuple[str, ...]
     slots: tuple[Slot, ...]
-    metal: bool = False  # base_metalness 1 (else 0): one of the two bases is evaluated
+    metal: bool = False  # the metal base is evaluated (base_metalness 1 unless ``blend``)
+    blend: bool = False  # both bases, mixed by base_metalness (else 0 or 1 by ``metal``)
     coat: bool = False  # coat_weight > 0: the coat is evaluated (else it is 0)
 
     def evaluate(self, values: dict, g: Geometry):
@@ -185,8 +189,9 @@ class OpenPbrMaterial:
             color0 = base * v["base_weight"]
             F = fresnel_hoffman_schlick(VdotH, color0, jnp.maximum(col("specular_color"), 0.0),
                                         1.0)
-            substrate, _ = microfacet(F, alpha_s, w_s, g, color0, 1.0)
-        else:
+            metal, _ = microfacet(F, alpha_s, w_s, g, color0, 1.0)
+            substrate = metal
+        if self.blend or not self.metal:
             ratio = jnp.where(eta / eta_c > 1.0, eta / eta_c, eta_c / eta)  # the TIR fix
             eta_s = (1.0 - c) * eta + c * ratio
             # safe_sqrt: η_s = 1 (F0 = 0) keeps a finite gradient
@@ -199,6 +204,9 @@ class OpenPbrMaterial:
             # energy-compensated Oren–Nayar at roughness 0: its multiple scattering is ε base²
             diffuse = v["base_weight"] * (base + M_FLOAT_EPS * base * base) / math.pi
             substrate = spec + t_spec * diffuse
+        if self.blend:
+            m = jnp.clip(v["base_metalness"], 0.0, 1.0)  # mx_multiply_bsdf_float clamps it
+            substrate = m * metal + (1.0 - m) * substrate
         f = substrate
         if self.coat:
             f = f * (1.0 - c + c * jnp.clip(col("coat_color"), 0.0, 1.0))  # coat_attenuation
@@ -226,15 +234,22 @@ def build(result) -> tuple[OpenPbrMaterial, dict, list[str]]:
     p = lay.lobe
     if p is not None:
         v["specular_roughness"] = math.sqrt(p.alpha)
-    if p is not None and p.fresnel == "conductor":
+    metal = p is not None and p.fresnel == "conductor"
+    blend = metal and bool(np.any(lay.diffuse > 0))
+    if metal:
         v["base_metalness"] = 1.0
         v["base_color"] = p.f0
         schlick = p.f0 + (1.0 - p.f0) * (1.0 - COS_THETA_MAX) ** 5
         v["specular_color"] = p.f82 / np.maximum(schlick, 1e-12)  # F(82°) = F82 Schlick(82°)
-        if np.any(lay.diffuse > 0):
-            notes.append("a metal (base_metalness 1) has no diffuse term: the fitted "
-                         "diffuse term is not exported")
-    else:
+    if blend:  # metal and dielectric share base_color: m base ≈ F0, (1 − m) base ≈ kd
+        f0, kd = float(np.mean(p.f0)), float(np.mean(lay.diffuse))
+        v["base_metalness"] = f0 / (f0 + kd)
+        v["base_color"] = p.f0 + lay.diffuse
+        slots += [Slot("base_metalness", 0.0, 1.0, False), Slot("specular_ior", *IOR_RANGE,
+                                                                 False)]
+        notes.append("a conductor lobe with a diffuse term: base_metalness blends the metal "
+                     "and a dielectric sharing base_color and specular_color (refitted)")
+    elif not metal:
         if p is None or p.fresnel == "none":
             ks = float(np.clip(np.mean(p.amplitude) if p is not None else 0.04, 1e-4, 0.9))
             v["specular_ior"] = (1.0 + math.sqrt(ks)) / (1.0 - math.sqrt(ks))
@@ -243,7 +258,7 @@ def build(result) -> tuple[OpenPbrMaterial, dict, list[str]]:
             v["specular_color"] = p.amplitude
         v["base_color"] = lay.diffuse / (1.0 - f0_from_ior(v["specular_ior"]))
         slots.append(Slot("specular_ior", *IOR_RANGE, False))
-    parts = [Part("lobe")] if v["base_metalness"] else [Part("diffuse"), Part("lobe")]
+    parts = [Part("lobe")] if metal and not blend else [Part("diffuse"), Part("lobe")]
     if lay.coat is not None:
         parts.append(Part("clearcoat"))
         q = lay.coat
@@ -257,8 +272,8 @@ def build(result) -> tuple[OpenPbrMaterial, dict, list[str]]:
     start = {k: np.asarray(x, dtype=float) for k, x in v.items()}
     for s in slots:
         start[s.name] = inside(start[s.name], s.lower, s.upper)
-    material = OpenPbrMaterial("materialx", tuple(parts), RGB, tuple(slots),
-                               metal=bool(v["base_metalness"]), coat=lay.coat is not None)
+    material = OpenPbrMaterial("materialx", tuple(parts), RGB, tuple(slots), metal=metal,
+                               blend=blend, coat=lay.coat is not None)
     return material, start, notes
 
 
