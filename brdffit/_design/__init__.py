@@ -8,7 +8,7 @@ Fedorov exchange (:mod:`.greedy`), the visiting order (:mod:`.tour`), the public
 """
 
 from .acquire import AcquisitionResult, Device, Round, SimulatedDevice, Stop, acquire
-from .plan import DesignedPlan, design, predict_stderr
+from .plan import DesignedPlan, design, fisher_information, predict_stderr
 from .plan_file import COLUMNS as PLAN_COLUMNS
 from .plan_file import read_plan, write_plan
 from .prior import Prior, make_prior
@@ -24,6 +24,7 @@ __all__ = [
     "Stop",
     "acquire",
     "design",
+    "fisher_information",
     "make_prior",
     "predict_stderr",
     "read_plan",

@@ -41,6 +41,7 @@ from .prior import DEFAULT_DRAWS, make_prior
 
 DEFAULT_BATCH = 16
 DEFAULT_MAX_ROUNDS = 12
+FIT_PAD_MIN = 64
 
 
 @runtime_checkable
@@ -226,8 +227,8 @@ def acquire(
     ``truth_or_device``: a :class:`Device`, or a truth model / preset (name) measured by a
     :class:`SimulatedDevice` with ``seed``. ``prior`` as :func:`brdffit.design`. ``stop``: a
     :class:`Stop` (default: 12 rounds). The fits are ``fit(all data, model, errors="classic",
-    init=previous estimate)`` (``fit_options`` adds to them); ``callback(round)`` is called
-    after each round (e.g. to print it).
+    init=previous estimate, pad_to=a power of two)`` (``fit_options`` adds to them);
+    ``callback(round)`` is called after each round (e.g. to print it).
     """
     inst = Gonioreflectometer() if instrument is None else instrument
     stop = Stop() if stop is None else stop
@@ -283,7 +284,9 @@ def acquire(
         data = _concat(data, m)
         L, D = plan.arms()
         last = (L[-1], D[-1])
-        opts = {"errors": "classic", **(fit_options or {})}
+        # padded to a power of two: the growing data share a few compiled fit programs
+        pad = max(FIT_PAD_MIN, 1 << (data.n_samples - 1).bit_length())
+        opts = {"errors": "classic", "pad_to": pad, **(fit_options or {})}
         res = fit(data, pr.model.NAME, fixed=pr.fixed or None, init=init, **opts)
         budget = combine_budgets(inst, parts, extra)
         rounds.append(

@@ -33,6 +33,7 @@ from .._xla import jit
 from .prior import Prior
 
 SATURATION_MARGIN = 4.0  # a pair is unsaturated if λ + 4√λ stays below the full well
+PAD_MIN = 64  # pairs are padded to a power of two ≥ this (few shapes, few compiles)
 MIN_SIGMA_REL = 1e-6  # σ floor relative to |f|, so a noiseless pair cannot be infinite
 
 
@@ -71,13 +72,16 @@ def model_terms(prior: Prior, wi: np.ndarray, wo: np.ndarray):
     if key not in _PROGRAMS:
         _PROGRAMS[key] = _program(prior.model, prior.labels, fixed_names)
     fixed_vals = tuple(float(prior.fixed[k]) for k in fixed_names)
+    n = len(wi)
+    size = max(PAD_MIN, 1 << (n - 1).bit_length())  # padded: one compile per power of two
+    pad = np.tile([0.0, 0.0, 1.0], (size - n, 1))
     f, j, g = _PROGRAMS[key](
         jnp.asarray(prior.draws, dtype=float),
         fixed_vals,
-        jnp.asarray(wi, dtype=float),
-        jnp.asarray(wo, dtype=float),
+        jnp.asarray(np.concatenate([wi, pad]), dtype=float),
+        jnp.asarray(np.concatenate([wo, pad]), dtype=float),
     )
-    return np.asarray(f), np.asarray(j), np.asarray(g)
+    return np.asarray(f)[:, :n], np.asarray(j)[:, :n], np.asarray(g)[:, :n]
 
 
 def exposure(instrument: Gonioreflectometer, f: np.ndarray, cos_i: np.ndarray):

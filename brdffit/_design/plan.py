@@ -22,6 +22,7 @@ from .prior import DEFAULT_DRAWS, Prior, make_prior
 from .tour import tour
 
 DEFAULT_MIN_SEP_DEG = 1.0  # two chosen pairs' arms differ by at least this much
+DARK_TIMES_RESERVED = 3  # exposure times whose dark frames a budget reserves (then checked)
 ALBEDO_NODES = 24  # per axis of the normal-incidence albedo quadrature (targeted design)
 
 
@@ -248,7 +249,7 @@ def design(
             seconds=seconds - fixed_cost,
             W=W,
             min_sep_deg=min_sep_deg,
-            shots=max_shots - inst.calibration_shots - inst.dark_frames * inst.hdr_brackets,
+            shots=max_shots - inst.calibration_shots - inst.dark_frames * DARK_TIMES_RESERVED,
             speed_deg_s=inst.arm_speed_deg_s,
         )
         if len(idx) == 0:
@@ -257,9 +258,17 @@ def design(
                 "after calibration and dark frames"
             )
         passes = swaps = 0
-    order = tour(wi[idx], wo[idx], inst.arm_speed_deg_s, inst.settle_s, start=start)
-    idx, k_shots = idx[order], k_shots[order]
-    plan = plan_for(pr, inst, wi[idx], wo[idx], k_shots, crit)
+    while True:
+        order = tour(wi[idx], wo[idx], inst.arm_speed_deg_s, inst.settle_s, start=start)
+        plan = plan_for(pr, inst, wi[idx[order]], wo[idx[order]], k_shots[order], crit)
+        if (
+            budget is None
+            or len(idx) == 1
+            or (plan.budget.session_time_s <= seconds and plan.budget.shots <= max_shots)
+        ):
+            break
+        # the tour's moves exceed the greedy's nearest-neighbour estimate: drop the last pair
+        idx, k_shots = idx[:-1], k_shots[:-1]
     info = {
         "candidates": len(wi),
         "draws": pr.n_draws,
@@ -312,3 +321,20 @@ def predict_stderr(
     ok = measurable(inst, wi, wo) & plan.valid()
     cov, _ = predict(pr, inst, wi[ok], wo[ok], np.ones(int(ok.sum())))
     return dict(zip(pr.labels, np.sqrt(np.diag(cov)).tolist(), strict=True))
+
+
+def fisher_information(
+    truth: AbstractBRDF,
+    wi: np.ndarray,
+    wo: np.ndarray,
+    instrument: Gonioreflectometer | None = None,
+    *,
+    fixed: Mapping[str, float] | None = None,
+) -> tuple[np.ndarray, tuple[str, ...]]:
+    """Per-pair Fisher information (N, P, P) of one shot about ``truth``'s free parameters,
+    F = ∇_θ f ∇_θ fᵀ/σ² by (P58)–(P59), and the parameter labels: where on the hemisphere
+    each parameter's information lives (its diagonal, e.g. relative: F_jj θ_j²)."""
+    inst = Gonioreflectometer() if instrument is None else instrument
+    pr = make_prior(type(truth), truth.params(), fixed=fixed, draws=1)
+    X, *_ = fisher_rows(pr, inst, np.asarray(wi, float), np.asarray(wo, float))
+    return np.einsum("np,nq->npq", X[0], X[0]), pr.labels
