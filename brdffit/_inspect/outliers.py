@@ -4,9 +4,9 @@ A value is an outlier when its log residual e against the local model (:mod:`.lo
 both large in itself, |e| > ln ``MIN_FACTOR``, and large against the scatter of its
 neighbours and of the whole channel, |e| / √(s_local² + s_channel²) > ``Z_OUTLIER``
 (s_channel = 1.4826 · median |e| of the channel, the MAD scale; Holland & Welsch 1977).
-Values within a few quanta of zero are left to the quantisation check, and values above
-their neighbours within ``SPECULAR_DEG`` of the mirror direction to the coverage check
-(an unresolved specular peak looks like a bright outlier). Values at θi or
+Values within a few quanta of zero are left to the quantisation check, and values within
+``SPECULAR_DEG`` of the mirror direction to the coverage check (a local linear model
+cannot follow the specular peak; an unresolved one looks like a bright outlier). Values at θi or
 θo ≥ ``EDGE_DEG`` are listed apart ("edge"): there a drop below the
 neighbours is usually the instrument's edge (a detector or sphere that no longer sees the
 whole spot), not a corrupted entry. Copies of one measurement (a plane-symmetric table
@@ -19,9 +19,10 @@ from .local import MAD_TO_SIGMA, local_log_residuals
 from .locate import describe, sample_positions
 
 Z_OUTLIER = 8.0  # robust z of an outlier (≈ 1e-15 for a normal law: only real defects)
-MIN_FACTOR = 1.5  # ... and at least this factor from the local prediction
+MIN_FACTOR = 2.5  # ... and at least this factor from the local prediction (a local
+# linear model misses a value by up to ×2 where the sampling is sparse)
 EDGE_DEG = 80.0  # outliers at θi or θo ≥ this are reported as the instrument's edge
-SPECULAR_DEG = 5.0  # values above their neighbours this close to the mirror: the peak
+SPECULAR_DEG = 5.0  # no outliers are called this close to the mirror (the peak's zone)
 EDGE_TOL_DEG = 0.5  # angles stored rounded (80° read as 79.99…°)
 
 
@@ -40,11 +41,11 @@ def outlier_table(m, e: np.ndarray | None = None, s: np.ndarray | None = None,
     flag = np.isfinite(z) & (np.abs(z) > Z_OUTLIER) & (np.abs(e) > np.log(MIN_FACTOR))
     if low is not None:
         flag &= ~low
-    # Above the neighbours near the mirror: the specular peak itself (an unresolved one
-    # is the coverage check's finding), not a corrupted entry.
+    # Near the mirror a local linear model cannot follow the specular peak (its curvature,
+    # or an unresolved peak: the coverage check's finding): no outliers are called there.
     alpha = np.rad2deg(np.arccos(np.clip(np.sum(m.wo * (m.wi * [-1.0, -1.0, 1.0]), axis=1),
                                          -1.0, 1.0)))
-    flag &= ~((e > 0) & (alpha < SPECULAR_DEG)[:, None])
+    flag &= (alpha >= SPECULAR_DEG)[:, None]
     lines, columns = sample_positions(m)
     ti = np.rad2deg(np.arccos(np.clip(m.wi[:, 2], -1, 1)))
     to = np.rad2deg(np.arccos(np.clip(m.wo[:, 2], -1, 1)))

@@ -16,11 +16,16 @@ or the sign test (the share of ρ < 1 against ½) exceeds ``Z_SIGN`` standard de
 
 Gain-like or offset-like: a gain error g at grazing gives ρ = g at every level; an additive
 error b gives ρ = 1 + b/f, so that ln ρ grows in size as the level f of the partner falls.
-The diagnosis is offset-like when the Spearman rank correlation of ln ρ with ln f_partner
-exceeds ``SPEARMAN_OFFSET`` in size (p < 10⁻³), gain-like otherwise. The offset is
-estimated twice: as the median of f_grazing − f_partner (a pure offset, robust standard
-error), and with the gain by f_grazing = g·f_partner + b (Huber-weighted least squares
-on the relative residual, Huber 1964, with its standard error).
+Only pairs whose partner lies outside the broken band are used (both sides spoiled would
+read as reciprocal). The pairs are fitted by f_grazing = g·f_partner + b through the
+medians of (f_partner, f_grazing) in ``LEVEL_BINS`` quantile bins of the level (robust to
+the spread of single ratios), b with its standard error; the diagnosis is offset-like
+when b is significant (> 3 standard errors) and carries most of ρ − 1 at the median level
+f̃: (b/f̃) / (g − 1 + b/f̃) > ½, or when the Spearman rank correlation of ln ρ with
+ln f_partner exceeds ``SPEARMAN_OFFSET`` in size (p < 10⁻³) with the sign an offset gives
+(ρ = 1 + b/f: opposite to b's; data clipped at zero or quantised bend the line, not the
+ranks); gain-like otherwise. The offset is reported as the median of f_grazing −
+f_partner (a pure offset) with its robust standard error.
 """
 
 import numpy as np
@@ -37,8 +42,8 @@ Z_BREAK = 5.0  # standard errors of the median ln ρ for a broken bin
 Z_SIGN = 3.5  # ... or standard deviations of the sign test (P ≈ 2e-4 under reciprocity)
 MIN_PAIRS = 8  # pairs in a bin for a statistic
 BIN_DEG = 10.0  # θi bins (degrees) of the statistics
-SPEARMAN_OFFSET = 0.3  # |rank correlation of ln ρ with the level| above this: offset-like
-HUBER_K = 1.345  # Huber's constant (95 % efficiency at the normal law; Huber 1964)
+SPEARMAN_OFFSET = 0.4  # |rank correlation of ln ρ with the level| for an offset
+LEVEL_BINS = 8  # quantile bins of the partner's level for the gain/offset fit
 MEDIAN_SE = 1.2533  # √(π/2): standard error of a median over that of a mean (normal law)
 
 
@@ -92,27 +97,27 @@ def swap_pairs(wi, wo, values, mask):
         partner = np.where(exact, np.exp(z[:, 0]), np.exp(z_i))
         keep = exact | interp_ok
         out.append({"rows": src[keep], "f": values[src[keep], c], "partner": partner[keep],
-                    "exact": exact[keep], "theta": np.rad2deg(ti[src[keep]])})
+                    "exact": exact[keep], "theta": np.rad2deg(ti[src[keep]]),
+                    "theta_o": np.rad2deg(to[src[keep]])})
     return out
 
 
 def _gain_offset(f, partner):
-    """Huber fit of f = g·partner + b on relative residuals: (g, b, se_b)."""
-    A = np.stack([partner, np.ones_like(partner)], axis=1) / partner[:, None]
-    y = f / partner
-    w = np.ones_like(y)
-    coef = np.array([1.0, 0.0])
-    for _ in range(20):
-        Aw = A * w[:, None]
-        coef = np.linalg.lstsq(Aw.T @ A, Aw.T @ y, rcond=None)[0]
-        r = y - A @ coef
-        s = max(MAD_TO_SIGMA * np.median(np.abs(r - np.median(r))), 1e-12)
-        u = np.abs(r) / (HUBER_K * s)
-        w = np.where(u <= 1.0, 1.0, 1.0 / np.maximum(u, 1e-12))
+    """f = g·partner + b fitted through the medians of (partner, f) in ``LEVEL_BINS``
+    quantile bins of the partner's level (robust to the spread of single ratios):
+    (g, b, standard error of b from the bins' residuals)."""
+    n_bins = min(LEVEL_BINS, len(f) // 3)
+    if n_bins < 3:
+        return float(np.median(f / partner)), 0.0, float("inf")
+    edges = np.quantile(partner, np.linspace(0.0, 1.0, n_bins + 1))
+    idx = np.clip(np.searchsorted(edges, partner, side="right") - 1, 0, n_bins - 1)
+    x = np.array([np.median(partner[idx == k]) for k in range(n_bins)])
+    y = np.array([np.median(f[idx == k]) for k in range(n_bins)])
+    A = np.stack([x, np.ones_like(x)], axis=1)
+    coef, *_ = np.linalg.lstsq(A, y, rcond=None)
     r = y - A @ coef
-    dof = max(len(y) - 2, 1)
-    s2 = np.sum(w * r * r) / dof
-    cov = s2 * np.linalg.pinv((A * w[:, None]).T @ A)
+    s2 = float(r @ r) / max(n_bins - 2, 1)
+    cov = s2 * np.linalg.pinv(A.T @ A)
     return float(coef[0]), float(coef[1]), float(np.sqrt(max(cov[1, 1], 0.0)))
 
 
@@ -187,7 +192,9 @@ def reciprocity_stats(wi, wo, values, mask, channels) -> dict:
         for c, p in enumerate(pairs):
             if p is None:
                 continue
-            sel = p["theta"] >= theta_from - BIN_DEG / 2
+            # the grazing side in the broken band, its partner outside it (a trusted row)
+            sel = ((p["theta"] >= theta_from - BIN_DEG / 2)
+                   & (p["theta_o"] < theta_from - BIN_DEG / 2))
             f_all.append(p["f"][sel])
             p_all.append(p["partner"][sel])
             if sel.sum() >= MIN_PAIRS:
@@ -207,12 +214,19 @@ def reciprocity_stats(wi, wo, values, mask, channels) -> dict:
         b_diff = float(np.median(diff))
         se_diff = float(MEDIAN_SE * MAD_TO_SIGMA * np.median(np.abs(diff - b_diff))
                         / np.sqrt(len(diff)))
-        # offset-like: ln ρ depends on the level (ρ = 1 + b/f changes as f falls)
-        offset_like = bool(abs(rho_s) > SPEARMAN_OFFSET and p_s < 1e-3)
+        # offset-like: ln ρ depends on the level (ρ = 1 + b/f changes as f falls), or the
+        # affine fit puts most of ρ − 1 at the median level on b (significant)
+        level = float(np.median(p_all))
+        share = (b0 / level) / ((g - 1.0) + b0 / level) if abs((g - 1.0) + b0 / level) > 0 \
+            else 0.0
+        offset_like = bool((share > 0.5 and abs(b0) > 3 * se_b)
+                           or (abs(rho_s) > SPEARMAN_OFFSET and p_s < 1e-3
+                               and np.sign(rho_s) == -np.sign(b_diff)))
         diagnosis = {
             "theta_from": float(theta_from), "factor": factor, "darker": factor < 1.0,
             "kind": "offset-like" if offset_like else "gain-like",
             "spearman_level": rho_s, "spearman_p": p_s, "gain": g, "offset": b0,
+            "offset_share": float(share),
             "offset_se": se_b, "offset_diff": b_diff, "offset_diff_se": se_diff,
             "per_channel": per_channel,
         }

@@ -22,6 +22,18 @@ sized by a parameter with a realistic default and can be switched off by name
 * ``blind-spot`` — ``retro_blind_deg`` (3°): the detector shadows the source when
   ∠(ωi, ωo) < it.
 
+Three defects are off by default (to test :func:`brdffit.inspect` against):
+
+* ``outliers`` — ``outlier_fraction`` (0), ``outlier_factor`` (10): that share of the
+  measured samples is corrupted (a bad shot), every channel multiplied by
+  outlier_factor^u, u uniform in ±[½, 1] (×3.2–×10 up or down);
+* ``reciprocity`` — ``grazing_gain`` (1), ``grazing_offset`` (0 1/sr) at θi ≥
+  ``grazing_defect_deg`` (70°): the values there become gain·f + offset (clamped at 0),
+  a break of reciprocity at grazing incidence (a beam spilling off the sample: a gain;
+  a mis-subtracted background: an offset);
+* ``print-quantum`` — ``print_quantum`` (0 1/sr): the values as a file printed with fixed
+  decimals stores them, rounded to multiples of it (Cornell's tables: 1e-6).
+
 Budget parameters (``arm_speed_deg_s``, ``settle_s``, ``readout_s``, ``raw_frame_bytes``,
 ``shutter_life_shots``, ``calibration_shots``, ``dark_frames``) only feed the
 :class:`Budget`: a real session takes 10³–10⁴⁺ shots, a shutter lives 50–100 thousand,
@@ -50,6 +62,9 @@ IMPERFECTIONS: dict[str, dict[str, Any]] = {
     "saturation": {"saturation": False},
     "grazing": {"grazing_limit_deg": 90.0},
     "blind-spot": {"retro_blind_deg": 0.0},
+    "outliers": {"outlier_fraction": 0.0},
+    "reciprocity": {"grazing_gain": 1.0, "grazing_offset": 0.0},
+    "print-quantum": {"print_quantum": 0.0},
 }
 APERTURE_RULES = ("radon7", "fine")
 
@@ -99,6 +114,13 @@ class Gonioreflectometer:
     base_exposure_s: float = 0.1
     hdr_brackets: int = 6
     bracket_ratio: float = 4.0
+    # defects (off by default)
+    outlier_fraction: float = 0.0
+    outlier_factor: float = 10.0
+    grazing_defect_deg: float = 70.0
+    grazing_gain: float = 1.0
+    grazing_offset: float = 0.0
+    print_quantum: float = 0.0
     # channels
     channels: str | tuple[str, ...] | None = None
     illuminant: str = DEFAULT_ILLUMINANT
@@ -151,6 +173,14 @@ class Gonioreflectometer:
         ):
             need(getattr(self, name) >= 0, name, "≥ 0")
         need(self.shutter_life_shots > 0, "shutter_life_shots", "> 0")
+        need(0.0 <= self.outlier_fraction <= 0.5, "outlier_fraction", "a share in [0, 0.5]")
+        need(self.outlier_factor > 1.0, "outlier_factor", "> 1")
+        need(0.0 < self.grazing_defect_deg <= 90.0, "grazing_defect_deg", "(0, 90] degrees")
+        need(0.0 < self.grazing_gain < 100.0, "grazing_gain", "a gain in (0, 100)")
+        need(math.isfinite(self.grazing_offset) and abs(self.grazing_offset) < 1.0,
+             "grazing_offset", "an offset in (−1, 1) 1/sr")
+        need(math.isfinite(self.print_quantum) and 0.0 <= self.print_quantum < 1.0,
+             "print_quantum", "a step in [0, 1) 1/sr")
         if self.channels is not None:
             object.__setattr__(self, "channels", resolve_channels(self.channels))
 

@@ -44,7 +44,7 @@ from .presets import Preset, preset, truth_dict
 CHUNK = 2**15  # direction pairs per jitted truth evaluation: one shape, one compile per class
 COS_MIN = 1e-6  # nominal cos θi below this: no irradiance to divide by (unmeasurable)
 VAR_FLOOR_E2 = 1.0  # with shot noise, a zero count still carries ~1 e⁻ of uncertainty
-_STREAMS = ("jitter", "calibration", "shot", "read")
+_STREAMS = ("jitter", "calibration", "shot", "read", "outliers")  # appended: earlier kept
 
 
 @filter_jit
@@ -288,6 +288,25 @@ def simulate(
         shots = np.zeros(n_positions, dtype=int)
         np.maximum.at(shots, nominal.position[rows], 1)
 
+    # 4b. defects (off by default): a reciprocity break at grazing incidence, outliers,
+    # the print quantum of a file
+    defects: dict[str, Any] = {}
+    if inst.grazing_gain != 1.0 or inst.grazing_offset != 0.0:
+        rows_g = np.flatnonzero(mask.any(axis=1) & (wi[:, 2] <= np.cos(np.deg2rad(
+            inst.grazing_defect_deg)) + 1e-12))
+        values[rows_g] = np.maximum(values[rows_g] * inst.grazing_gain + inst.grazing_offset,
+                                    0.0)
+        defects["grazing_rows"] = rows_g.tolist()
+    if inst.outlier_fraction > 0:
+        measured = np.flatnonzero(mask.any(axis=1))
+        rng = rngs["outliers"]
+        bad = measured[rng.random(measured.size) < inst.outlier_fraction]
+        u = rng.uniform(0.5, 1.0, bad.size) * rng.choice([-1.0, 1.0], bad.size)
+        values[bad] *= (inst.outlier_factor ** u)[:, None]  # σ as for a good shot
+        defects["outlier_rows"] = bad.tolist()
+    if inst.print_quantum > 0:  # the file's print precision, last
+        values = np.rint(values / inst.print_quantum) * inst.print_quantum
+
     # 6. budget
     budget = account(inst, light, detector, shots, inst.exposures_s())
 
@@ -307,6 +326,7 @@ def simulate(
         "plan": plan.to_dict(),
         "budget": budget.to_dict(),
         "brdffit_version": __version__,
+        **({"defects": defects} if defects else {}),
         **plan.metadata(),
     }
     return Measurement(
