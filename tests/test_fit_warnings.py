@@ -21,7 +21,8 @@ from tests.helpers import FIT_TRUTHS
 
 PLAN = brdffit.in_plane()  # 356 directions: θi 0, 20, 40, 60°, θo in 2° steps
 SEEDS = range(40)  # well-specified sessions per case
-MISMATCHED = ("glossy-paint", "retroreflector", "brushed-metal")  # two-lobe, retro, anisotropic
+# two-lobe, retro, anisotropic, layered (a clear coat over flakes)
+MISMATCHED = ("glossy-paint", "retroreflector", "brushed-metal", "car-paint")
 # Well-specified sessions free of a systematic-residual warning: at least this fraction.
 QUIET_RATE = 0.95
 
@@ -59,7 +60,7 @@ def with_sigma(sessions):
                            "cook-torrance")
     assert res[0].loss == "chi2"
     n = len(SEEDS)
-    return {"well": res[:n], "mismatched": res[n : n + 3], "near": res[-1]}
+    return {"well": res[:n], "mismatched": res[n : n + len(MISMATCHED)], "near": res[-1]}
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +70,8 @@ def without_sigma(sessions):
     res = brdffit.fit_many(items + [sessions["noise_free"]], "cook-torrance")
     assert res[0].loss != "chi2"
     n = len(SEEDS)
-    return {"well": res[:n], "mismatched": res[n : n + 3], "noise_free": res[-1]}
+    return {"well": res[:n], "mismatched": res[n : n + len(MISMATCHED)],
+            "noise_free": res[-1]}
 
 
 @pytest.mark.parametrize("case", ["with_sigma", "without_sigma"])
