@@ -32,6 +32,16 @@ a sum of terms              nested ``blendbsdf``: f = (1 − weight) f₀ + weig
                             refitted with R ≤ 1
 ==========================  ==================================================================
 
+Not written: ``roughplastic`` — its diffuse part uses the transmittance of the *rough*
+interface, a table Mitsuba precomputes numerically at load time (``MI_ROUGH_TRANSMITTANCE_RES``),
+which brdffit cannot evaluate, so its fidelity to a fit could not be stated; the blend of
+``plastic``'s diffuse part and a ``roughconductor`` coat lobe above is the closed-form
+equivalent of brdffit's coated models. ``principled`` — Burley's model with sheen,
+clear-coat and retro-reflective diffuse terms, none of them a brdffit term: a refit to it
+would have no exact case; the blend reproduces every fitted microfacet model exactly or by a
+stated refit. Smooth ``plastic``'s delta reflection would put a mirror on top of the fitted
+lobes, so it is switched off.
+
 ``bsdf.eval`` returns f·cosθo; the verification in the tests divides by it. Reflectances are
 spectra (``<spectrum value="λ:v, …">``) for spectral fits, ``<rgb>`` for RGB, ``<float>``
 for one channel.
