@@ -20,7 +20,9 @@ benchmarks/README.md, "Text file reading and writing".
 """
 
 import io
+import os
 import pathlib
+import sys
 import warnings
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -42,8 +44,20 @@ _LF = ord("\n")
 _WHITESPACE = np.frombuffer(b" \t\n\r\x0b\x0c", dtype=np.uint8)  # str.split()'s, in ASCII
 
 
+# polars' allocator (jemalloc) keeps freed pages for ~10 s by default; returned at once, a
+# MERL-size 3-channel read peaks at 1.7x its arrays instead of 2.0x (benchmarks/README.md).
+# Read by jemalloc when polars loads; set only for that import, only if the user has not.
+_JEMALLOC_CONF = ("_RJEM_MALLOC_CONF", "dirty_decay_ms:0,muzzy_decay_ms:0")
+
+
 def _polars():
     """polars, imported on first use (small files never need it)."""
+    if "polars" not in sys.modules and _JEMALLOC_CONF[0] not in os.environ:
+        os.environ[_JEMALLOC_CONF[0]] = _JEMALLOC_CONF[1]
+        try:
+            import polars
+        finally:
+            del os.environ[_JEMALLOC_CONF[0]]
     import polars
 
     return polars
