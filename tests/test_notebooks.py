@@ -28,8 +28,10 @@ from tests.helpers import REAL_DATA, REPO
 
 NOTEBOOK_DIR = REPO / "notebooks"
 NOTEBOOKS = ("01_brdf_basics.ipynb", "02_fit_residuals.ipynb", "03_real_measurements.ipynb",
-             "04_model_zoo.ipynb")
+             "04_model_zoo.ipynb", "05_experimental_design.ipynb")
 NOTEBOOK_BUDGET_S = 120.0  # the issue: each notebook runs in under two minutes on 2 cores
+# tighter budgets of single notebooks (alone, on 2 cores; a concurrent overrun only warns)
+NOTEBOOK_BUDGETS_S = {"05_experimental_design.ipynb": 40.0}
 # The budget is measured by benchmarks/notebook_time.py (each notebook alone); here the three
 # run concurrently on a machine of unknown speed, so only a hang-sized overrun fails and an
 # overrun of the budget is a warning (measured: 163 s for 03 concurrently on a 2-core VM
@@ -209,9 +211,10 @@ def test_notebook_executes(name, executed):
     assert seconds < NOTEBOOK_HARD_LIMIT_S, (
         f"{name} took {seconds:.0f} s (budget {NOTEBOOK_BUDGET_S:.0f} s, run concurrently)"
     )
-    if seconds >= NOTEBOOK_BUDGET_S:
+    budget = NOTEBOOK_BUDGETS_S.get(name, NOTEBOOK_BUDGET_S)
+    if seconds >= budget:
         warnings.warn(f"{name} took {seconds:.0f} s run concurrently with the others (budget "
-                      f"{NOTEBOOK_BUDGET_S:.0f} s alone: python benchmarks/notebook_time.py)",
+                      f"{budget:.0f} s alone: python benchmarks/notebook_time.py)",
                       stacklevel=1)
 
 
