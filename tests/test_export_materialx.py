@@ -303,10 +303,10 @@ def test_bad_input_is_refused_with_a_reason():
         mxe.read_values(text.replace('"0.5"', '"half"'))
 
 
-@pytest.mark.parametrize("metal", [False, True], ids=["dielectric", "metal"])
-def test_gradients_are_finite_at_grazing_angles(metal):
+def test_gradients_are_finite_at_grazing_angles():
     """What the refit differentiates: ∂f/∂(every input) at pairs down to 0.006° above the
-    horizon, at the mirror direction, and at η_s = 1 (the modulated index's square root)."""
+    horizon, at the mirror direction, and at η_s = 1 (the modulated index's square root);
+    every branch at once (a coated blend of the metal and dielectric bases)."""
     import jax
 
     from brdffit._geometry import geometry, spherical_to_direction
@@ -315,9 +315,11 @@ def test_gradients_are_finite_at_grazing_angles(metal):
     wi = np.asarray(spherical_to_direction(jnp.asarray(theta), jnp.zeros(4)))
     wo = np.asarray(spherical_to_direction(jnp.asarray(theta[::-1]), jnp.full(4, math.pi)))
     g = geometry(jnp.asarray(np.vstack([wi, wi])), jnp.asarray(np.vstack([wo, wi * [-1, -1, 1]])))
-    material = mxe.OpenPbrMaterial("materialx", (), mxe.RGB, (), metal=metal, coat=True)
+    material = mxe.OpenPbrMaterial("materialx", (), mxe.RGB, (), metal=True, blend=True,
+                                   coat=True)
     derivative = jax.jit(lambda q, t: jax.jvp(lambda x: material.evaluate(x, g), (q,), (t,)))
-    for p in (P, {**P, "specular_ior": 1.45, "coat_weight": 1.0}):  # η_s = η/η_c = 1
+    for p in ({**P, "base_metalness": 0.4},  # and η_s = η/η_c = 1:
+              {**P, "base_metalness": 0.4, "specular_ior": 1.45, "coat_weight": 1.0}):
         q = {k: jnp.asarray(v, dtype=float) for k, v in p.items()}
         # one forward-mode pass along every input at once: a NaN or inf partial shows
         ones = {k: jnp.ones_like(v) for k, v in q.items()}
