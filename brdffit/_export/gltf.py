@@ -28,8 +28,10 @@ Without the extensions ior = 1.5 (f0 = 0.04) and specular = specularColor = 1. T
 coat's Fresnel depends on V alone, so a clear-coated glTF BRDF is not reciprocal (the
 extension's "Discussion" accepts this for energy conservation); the core material is.
 
-Mapping (brdffit → glTF): the start of the refit, which moves the factors marked †; "held"
-values are written as mapped and kept fixed.
+Mapping (brdffit → glTF; sources: Appendix B and the extensions' READMEs as above, the
+schemas material.pbrMetallicRoughness.schema.json and the extensions' schema/ files): the
+start of the refit, which moves the factors marked †; "held" values are written as mapped
+and kept fixed.
 
 ===========================  =================================================================
 brdffit term                 glTF 2.0
@@ -39,14 +41,15 @@ Fresnel-transmitted kd       as Lambert with kd (glTF has no Fresnel-transmitted
 dielectric lobe ks, α, η     † ``roughnessFactor`` = √α; ``KHR_materials_ior.ior`` = η (held);
                              † ``specularFactor`` = max ks, † ``specularColorFactor`` =
                              ks / max ks (f0 = F0(η) ks, f90 = max ks)
-lobe without Fresnel ks      ior = 1.5, ``specularColorFactor`` = ks / (max ks · 0.04):
-                             f0 = f90 = ks
+lobe without Fresnel ks      ior = 1.5 (held), † ``specularFactor`` = max ks,
+                             † ``specularColorFactor`` = ks / (max ks · 0.04): f0 = f90 = ks
 conductor lobe η + iκ, ks    ``metallicFactor`` = 1 (held), † ``baseColorFactor`` =
                              ks F(0°; η, κ) (Schlick's F0)
 conductor lobe and diffuse   † ``metallicFactor`` = F0/(F0 + kd) (channel means),
                              † ``baseColorFactor`` = F0 + kd, † ``specularFactor`` from 0
-a second, narrower lobe      † ``KHR_materials_clearcoat``: ``clearcoatRoughnessFactor`` = √α₂,
-                             ``clearcoatFactor`` = ks₂ F(0°)/0.04, clipped to [0, 1]
+a second, narrower lobe      ``KHR_materials_clearcoat``: † ``clearcoatRoughnessFactor`` =
+                             √α₂, † ``clearcoatFactor`` = ks₂ F(0°)/0.04, clipped to [0, 1]
+further lobes                dropped (a note says so; the refit makes up what it can)
 anisotropic α (αx, αy)       √(αx αy) (no ``KHR_materials_anisotropy``)
 spectral or one-channel fit  linear sRGB (glTF factors are linear RGB): colours and the
                              lobes' reflectances F(0°) are converted, ior is the mean η

@@ -40,8 +40,9 @@ Held fixed and written: base_weight 1, base_diffuse_roughness 0, specular_weight
 coat_color 1, coat_darkening 0 (the coat's darkening of the base, an albedo estimate, is off),
 and no anisotropy, transmission, subsurface, fuzz, thin film or emission.
 
-Mapping (brdffit → OpenPBR Surface): the start of the refit, which moves the inputs marked †;
-"held" values are written as mapped and kept fixed.
+Mapping (brdffit → OpenPBR Surface; sources: open_pbr_surface.mtlx's node graph and the
+genglsl files above): the start of the refit, which moves the inputs marked †; "held" values
+are written as mapped and kept fixed.
 
 ===========================  =================================================================
 brdffit term                 open_pbr_surface
@@ -57,6 +58,7 @@ conductor lobe and diffuse   † ``base_metalness`` = F0/(F0 + kd) (channel mean
                              † ``base_color`` = F0 + kd, † ``specular_ior`` from 1.5
 a second, narrower lobe      † ``coat_weight`` = ks₂, † ``coat_roughness`` = √α₂,
                              † ``coat_ior`` = η₂ (1.5 for a lobe without dielectric Fresnel)
+further lobes                dropped (a note says so; the refit makes up what it can)
 spectral or one-channel fit  linear sRGB colours; the lobes' reflectances F(0°), F(82°) are
                              converted, the indices are the mean η
 ===========================  =================================================================
