@@ -41,7 +41,8 @@ COUNT_CHUNK = 1 << 24  # bytes per read when counting separators
 PARALLEL_MIN = 100_000  # rows from which the per-column numpy work runs in two threads
 BLOCK = 1 << 16  # rows per block of that work (a multiple of every SIMD width)
 _LF = ord("\n")
-_WHITESPACE = np.frombuffer(b" \t\n\r\x0b\x0c", dtype=np.uint8)  # str.split()'s, in ASCII
+_IS_SPACE = np.zeros(256, dtype=bool)  # byte → is it whitespace (str.split()'s, in ASCII)
+_IS_SPACE[list(b" \t\n\r\x0b\x0c")] = True
 
 
 # polars' allocator (jemalloc) keeps freed pages for ~10 s by default; returned at once, a
@@ -170,10 +171,11 @@ def parse_rows(rows: list[str], n_fields: int) -> np.ndarray | None:
     if not text.isascii():
         return None
     b = np.frombuffer(text.encode("ascii"), dtype=np.uint8)
-    space = np.isin(b, _WHITESPACE)
+    space = _IS_SPACE[b]
     starts = ~space
     starts[1:] &= space[:-1]  # a field starts where a non-space follows a space
-    per_row = np.bincount(np.cumsum(b == _LF)[starts], minlength=len(rows))
+    row_of_field = np.searchsorted(np.flatnonzero(b == _LF), np.flatnonzero(starts))
+    per_row = np.bincount(row_of_field, minlength=len(rows))
     if per_row.shape[0] != len(rows) or (per_row != n_fields).any():
         return None
     one_separator = "  " not in text and ("\t" not in text or " " not in text)
