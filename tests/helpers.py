@@ -84,8 +84,7 @@ FIT_TRUTHS = {
     "coated-diffuse": {"kd": 0.4, "ks": 0.5, "eta": 1.5, "alpha": 0.1, "gamma": 1.8},
     "car-paint": {"kd": 0.15, "ks1": 0.2, "ks2": 0.3, "ks3": 0.2, "eta": 1.5, "alpha1": 0.03,
                   "gamma1": 2.2, "alpha2": 0.12, "alpha3": 0.4},
-    "coated-conductor": {"ks1": 0.3, "ks2": 0.6, "alpha1": 0.05, "eta": 1.5, "alpha2": 0.25,
-                         "eta_base": 0.3, "kappa": 3.0},
+    "coated-conductor": {"ks1": 0.3, "ks2": 0.6, "alpha1": 0.05, "eta": 1.5, "alpha2": 0.25},
 }
 # Layered models (a coat over refracted lobes, brdffit/_models/coat.py): their noise-free
 # recovery fits compile for ~40 s each, so they run with the slow tests.

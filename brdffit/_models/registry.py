@@ -32,10 +32,13 @@ COMBINATIONS: dict[str, str] = {
     "coated-ggx": "fresnel-diffuse+ggx",
     "coated-2ggx": "fresnel-diffuse+ggx+ggx",
     # layered: a clear coat (its GTR lobe, index η) over a Fresnel-transmitted diffuse base
-    # and flakes (Beckmann lobes on the refracted directions), or over a metal
+    # and flakes (Beckmann lobes on the refracted directions), or over a metal lobe whose
+    # reflectance is ks2: a conductor's Fresnel curve is nearly flat at the refracted angles
+    # (θ' ≤ asin(1/η)), so fitting its η + iκ as well leaves ks2, η, κ undetermined
+    # (correlations ±1.000 in a noise-free fit)
     "coated-diffuse": "fresnel-diffuse+gtr",
     "car-paint": "fresnel-diffuse+gtr+beckmann:refracted+beckmann:refracted",
-    "coated-conductor": "ggx+ggx:conductor:refracted",
+    "coated-conductor": "ggx+ggx:refracted",
 }
 COMBINATIONS.update(OTHER_COMBINATIONS)
 MODELS.update({name: compose(spec, name) for name, spec in COMBINATIONS.items()})
