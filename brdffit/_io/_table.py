@@ -3,13 +3,16 @@
 Every text reader has two passes over the numbers:
 
 * a **fast pass** (this module): polars' multi-threaded CSV reader for comma-separated
-  tables (native CSV, plain lab CSV, ASTM), ``numpy.fromstring`` for whitespace-separated
-  ones (ALTA, Zemax, pab-opto, Black Lab). It accepts a file only when the result is
-  certainly what the line-by-line pass would give: every field a finite number (or, where
-  the format allows it, empty), every line with exactly the expected number of fields,
-  no blank or comment lines among the rows (so row ``i`` is file line ``first + i``);
+  tables (native CSV, plain lab CSV, ASTM) and for whitespace tables whose fields are
+  separated by single tabs or spaces (ALTA text, pab-opto, Black Lab), ``numpy.fromstring``
+  for other whitespace tables (Zemax parses each of its rows with numpy itself). It
+  accepts a file only when the result is certainly what the line-by-line pass would give:
+  every field a finite number (or, where the format allows it, empty), every line with
+  exactly the expected number of fields, no blank or comment lines among the rows (so row
+  ``i`` is file line ``first + i``);
 * the **line-by-line pass** (each format's module), which runs only when the fast pass
-  declines, and gives the error message naming file, line and column.
+  declines, and gives the error message naming file, line and column. Small files (below
+  :data:`FAST_MIN_BYTES`) take it directly: it is faster than importing polars.
 
 Floats are read correctly rounded (polars' parser, like ``float()``, gives the nearest
 float64) and written as the shortest decimal that reads back to the same float64 (the
