@@ -22,7 +22,7 @@ def residual(name, w=W):
 
 def test_every_loss_is_documented_with_its_formula():
     assert set(LOSSES) == {"relative", "absolute", "chi2", "log", "log-floor", "ngan", "low-log",
-                           "cube-root"}
+                           "cube-root", "huber", "cauchy"}
     doc = brdffit._losses.__doc__
     for name, loss in LOSSES.items():
         assert f"``{name}``" in doc and loss.description

@@ -355,7 +355,11 @@ def data_reciprocity(flagged: list[list[str]], directions, y: np.ndarray, mask: 
         return out
     wi, wo = (np.asarray(a) for a in directions)
     n = min(len(wi), y.shape[0])  # the data before padding
-    note = reciprocity_note(wi[:n], wo[:n], np.asarray(y)[:n], np.asarray(mask)[:n], channels)
+    try:
+        note = reciprocity_note(wi[:n], wo[:n], np.asarray(y)[:n], np.asarray(mask)[:n],
+                                channels)
+    except (ValueError, np.linalg.LinAlgError):  # a statistic the data cannot give: no note
+        note = None
     if note is not None:
         out[0].append(note)
     return out

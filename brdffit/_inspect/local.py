@@ -26,6 +26,7 @@ MAD_TO_SIGMA = 1.4826  # σ = 1.4826 · MAD for a normal law (1/Φ⁻¹(3/4))
 IRLS_STEPS = 4  # reweighting passes of the local fits
 RIDGE = 1e-6  # relative ridge on the slopes (collinear neighbours on a grid line)
 DUPLICATE_TOL = 1e-7  # rad: coordinates this close are one configuration (a stored copy)
+SCALE_FLOOR = 1e-3  # the robust losses' smallest scale (log units: 0.1 %)
 LOG_TINY = 1e-300  # ln of positive values only; zeros are left out of the model
 
 
@@ -110,10 +111,12 @@ def local_log_residuals(wi: np.ndarray, wo: np.ndarray, values: np.ndarray, mask
 
 def robust_log_scale(wi: np.ndarray, wo: np.ndarray, values: np.ndarray, mask: np.ndarray
                      ) -> np.ndarray:
-    """(C,) 1.4826 · median |e| of the local log residuals per channel (1 where unknown):
-    the MAD scale of the data in log space (Holland & Welsch 1977)."""
+    """(C,) 1.4826 · median |e| of the local log residuals per channel, at least
+    ``SCALE_FLOOR`` (1 where a channel has too few values): the MAD scale of the data in
+    log space (Holland & Welsch 1977)."""
     e, _ = local_log_residuals(wi, wo, values, mask)
     with np.errstate(all="ignore"):
         med = np.array([np.nanmedian(np.abs(col)) if np.isfinite(col).any() else np.nan
                         for col in e.T])
-    return np.where(np.isfinite(med) & (med > 0), MAD_TO_SIGMA * med, 1.0)
+    # noise-free data have MAD 0: the floor stands for the values' print precision
+    return np.where(np.isfinite(med), np.maximum(MAD_TO_SIGMA * med, SCALE_FLOOR), 1.0)

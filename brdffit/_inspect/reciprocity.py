@@ -111,8 +111,12 @@ def _gain_offset(f, partner):
         return float(np.median(f / partner)), 0.0, float("inf")
     edges = np.quantile(partner, np.linspace(0.0, 1.0, n_bins + 1))
     idx = np.clip(np.searchsorted(edges, partner, side="right") - 1, 0, n_bins - 1)
-    x = np.array([np.median(partner[idx == k]) for k in range(n_bins)])
-    y = np.array([np.median(f[idx == k]) for k in range(n_bins)])
+    used = [k for k in range(n_bins) if np.any(idx == k)]  # equal edges leave bins empty
+    x = np.array([np.median(partner[idx == k]) for k in used])
+    y = np.array([np.median(f[idx == k]) for k in used])
+    n_bins = len(used)
+    if n_bins < 3 or np.ptp(x) <= 0:
+        return float(np.median(f / partner)), 0.0, float("inf")
     A = np.stack([x, np.ones_like(x)], axis=1)
     coef, *_ = np.linalg.lstsq(A, y, rcond=None)
     r = y - A @ coef
