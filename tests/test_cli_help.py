@@ -45,7 +45,7 @@ def test_fit_help_follows_the_library(monkeypatch):
     monkeypatch.setitem(LOSSES, "test-only-loss", LOSSES["relative"])
     text = help_text("fit")
     assert f"(default {defaults.N_STARTS})" in text and "(default 1234)" in text
-    assert ", cube-root, test-only-loss " in text
+    assert ", cauchy, test-only-loss " in text
     monkeypatch.undo()
     text = help_text("fit")
     assert f"(default {defaults.N_STARTS})" in text and "test-only-loss" not in text
