@@ -11,6 +11,8 @@ Layout of ``out_dir`` (everything relative, so the folder can be moved or zipped
                                    also holds the per-pixel CIEDE2000 ΔE as channel "dE"
     slices/{measured,fitted,difference}_theta_h_theta_d.exr
                                    f_r (1/sr) over θh (rows) × θd (columns), φd = 90°
+    viewer/{data.js,viewer.js,viewer.css}
+                                   the interactive viewer index.html embeds (brdffit._viewer)
 
 The folder is built beside ``out_dir`` and renamed into place when complete, so a failed
 report never leaves a half-written folder, and an existing one is only replaced with
@@ -172,8 +174,11 @@ def _build(measurement, result, comparison, root: pathlib.Path, resolution: int)
     (root / "result.json").write_text(
         json.dumps(summary, indent=2, ensure_ascii=False, allow_nan=False), encoding="utf-8"
     )
+    from ._viewer import embed, write_viewer  # the interactive viewer (viewer/ folder)
+
+    viewer = write_viewer(meas, result, comparison, root)
     (root / "index.html").write_text(
-        _html(measurement, result, comparison, delta_e, root), encoding="utf-8"
+        embed(_html(measurement, result, comparison, delta_e, root), viewer), encoding="utf-8"
     )
     return delta_e
 
