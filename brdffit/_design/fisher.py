@@ -28,7 +28,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._simulate.instrument import Gonioreflectometer
+from .._simulate.instrument import Gonioreflectometer, cone_directions, cone_weights
+from .._simulate.session import evaluate_truth
 from .._xla import jit
 from .prior import Prior
 
@@ -132,10 +133,19 @@ def noise_variance(
     return np.maximum(var, (MIN_SIGMA_REL * np.abs(f)) ** 2 + 1e-300)
 
 
-def fisher_rows(prior: Prior, instrument: Gonioreflectometer, wi: np.ndarray, wo: np.ndarray):
+def fisher_rows(
+    prior: Prior,
+    instrument: Gonioreflectometer,
+    wi: np.ndarray,
+    wo: np.ndarray,
+    systematic: bool = False,
+):
     """Scaled rows x = ∇_θ f/σ (S, N, P), f (S, N), σ (S, N) and the exposures per shot (N,).
 
-    The brackets are those of the prior's largest f at each pair (the conservative count)."""
+    The brackets are those of the prior's largest f at each pair (the conservative count).
+    With ``systematic``, σ² also holds the square of the aperture bias b (:func:`aperture_bias`)
+    — for choosing pairs only: a bias is the same in every session, so it is no scatter,
+    but a pair whose value the cones distort misleads the fit."""
     if not instrument.noisy:
         raise ValueError(
             "design needs the instrument's noise model: this instrument has no shot, read or "
@@ -144,9 +154,33 @@ def fisher_rows(prior: Prior, instrument: Gonioreflectometer, wi: np.ndarray, wo
     f, j, g = model_terms(prior, wi, wo)
     cos_i = np.maximum(wi[:, 2], 1e-6)
     var = noise_variance(instrument, f, cos_i, g, wi, wo)
+    if systematic:
+        var = var + aperture_bias(prior, instrument, wi, wo)[None, :] ** 2
     x = j / np.sqrt(var)[..., None]
     _, brackets = exposure(instrument, f.max(axis=0), cos_i)
     return x, f, np.sqrt(var), brackets
+
+
+def aperture_bias(
+    prior: Prior, instrument: Gonioreflectometer, wi: np.ndarray, wo: np.ndarray
+) -> np.ndarray:
+    """b = ⟨f⟩_cones − f at the prior's centre (N,): what the source and detector apertures
+    change in the value (the simulator's cone quadrature, brdffit._simulate.session)."""
+    a_s = np.deg2rad(instrument.source_aperture_deg)
+    a_d = np.deg2rad(instrument.detector_aperture_deg)
+    if a_s == 0.0 and a_d == 0.0:
+        return np.zeros(len(wi))
+    model = prior.model(**prior.values(prior.mean))
+    rule = instrument.aperture_rule
+    ws, wd = cone_weights(a_s, rule), cone_weights(a_d, rule)
+    src, _ = cone_directions(wi, a_s, rule)
+    det, _ = cone_directions(wo, a_d, rule)
+    n, qs, qd = len(wi), len(ws), len(wd)
+    a = np.broadcast_to(src[:, :, None, :], (n, qs, qd, 3)).reshape(-1, 3)
+    b = np.broadcast_to(det[:, None, :, :], (n, qs, qd, 3)).reshape(-1, 3)
+    f_cone = evaluate_truth(model, a, b, 1).reshape(n, qs * qd)
+    mean = f_cone @ np.outer(ws, wd).reshape(-1)
+    return mean - evaluate_truth(model, wi, wo, 1)[:, 0]
 
 
 def target_matrix(prior: Prior, target) -> np.ndarray:

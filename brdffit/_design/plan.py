@@ -212,7 +212,7 @@ def design(
     pr = make_prior(model, prior, fixed=fixed, draws=draws, seed=seed)
     centre = pr.model(**pr.values(pr.mean))
     wi, wo = candidates(inst, n_candidates, isotropic=is_isotropic(centre), seed=seed)
-    X, f, sigma, brackets = fisher_rows(pr, inst, wi, wo)
+    X, f, sigma, brackets = fisher_rows(pr, inst, wi, wo, systematic=True)
     W = None
     if crit != "d":
         tgt = _albedo_target(pr.model) if target == "albedo" else target
