@@ -46,6 +46,7 @@ from .common import enable_compilation_cache, err_console
 from .helptext import LibraryHelpCommand
 from .inspect import inspect_cmd
 from .inspect import inspect_cmd
+from .view import view_cmd
 
 __all__ = ["FAST_EXIT_SWITCH", "app", "enable_compilation_cache", "exit_now", "main"]
 
@@ -75,6 +76,7 @@ for _name, _command in (
     ("convert", tools.convert_cmd),
     ("export", export.export_cmd),
     ("demo", tools.demo_cmd),
+    ("view", view_cmd),
 ):
     app.command(_name, cls=LibraryHelpCommand)(_command)
 app.add_typer(data.app, name="data")

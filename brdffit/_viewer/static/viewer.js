@@ -8,7 +8,7 @@
   if (!D) { return; }
   const HALF_PI = Math.PI / 2, DEG = Math.PI / 180;
   const EPS_NORM_SQRT = 1e-15; // brdffit._geometry: sqrt(EPS_NORM)
-  const LOG_DECADES = 4; // log axis: the top value down to 1e-4 of it
+  const LOG_DECADES = 4; // log axis: at most 4 decades below the top value
   const CHANNEL_COLOURS = ["#d62728", "#2ca02c", "#1f77b4", "#9467bd", "#8c564b", "#e377c2",
     "#7f7f7f", "#bcbd22"];
 
@@ -126,12 +126,16 @@
 
   // -- drawing ----------------------------------------------------------------------------
   function yScale(values, h, pad) {
-    let top = 0;
-    for (const v of values) { if (Number.isFinite(v) && v > top) { top = v; } }
+    let top = 0, bottom = Infinity;
+    for (const v of values) {
+      if (Number.isFinite(v) && v > top) { top = v; }
+      if (Number.isFinite(v) && v > 0 && v < bottom) { bottom = v; }
+    }
     if (!(top > 0)) { top = 1; }
     top *= 1.1;
-    if (S.log) {
-      const hi = Math.log10(top), lo = hi - LOG_DECADES;
+    if (S.log) { // from just below the smallest positive value, at most LOG_DECADES down
+      const hi = Math.log10(top);
+      const lo = Math.max(hi - LOG_DECADES, Math.log10(Math.min(bottom, top)) - 0.1);
       return { f: (v) => h - pad - (Math.max(Math.log10(Math.max(v, 1e-300)), lo) - lo) /
         (hi - lo) * (h - 2 * pad), lo, hi, top };
     }
