@@ -133,7 +133,7 @@ def fit(
     out = _with_direct_statistics(prob, jax.block_until_ready(out))
     result = _result_from(prob, out, time.perf_counter() - t0, facts)
     # the errors on the data as the fit saw them (a free scale's delta method follows)
-    result = estimate(seen, prob, out, result, {
+    result = estimate(seen, prob, result, {
         "loss": prob.loss.name, "fixed": fixed, "max_theta": max_theta, "weights": weights,
         "solver": solver, "rtol": rtol, "atol": atol, "max_steps": max_steps,
         "subsample": subsample, "pad_to": pad_to}, err)

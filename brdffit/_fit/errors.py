@@ -373,11 +373,11 @@ def _slot_names(result: FitResult) -> list[str]:
     return out
 
 
-def estimate(measurement: Measurement, prob: Problem, out: dict, result: FitResult,
+def estimate(measurement: Measurement, prob: Problem, result: FitResult,
              options: Mapping[str, Any], opts: ErrorOptions) -> FitResult:
     """``result`` (classic errors) with the standard errors of ``opts.errors`` (None: the
-    default rule, :func:`default_estimator`). ``measurement``, ``prob``, ``out``: the data
-    the fit saw, its problem and its program's outputs; ``options``: prepare's options."""
+    default rule, :func:`default_estimator`). ``measurement``, ``prob``: the data the fit
+    saw and its problem; ``options``: prepare's options."""
     n, n_pad = prob.n_orig, prob.mask.shape[0]
     fitted = np.asarray(prob.mask[:n]).any(axis=1)
     labels, n_groups, what = cluster_labels(measurement, opts, fitted)
@@ -385,8 +385,8 @@ def estimate(measurement: Measurement, prob: Problem, out: dict, result: FitResu
     if kind is None:
         kind, reason = default_estimator(prob, result, n_groups, what)
     detail: dict[str, Any] = {} if reason is None else {"reason": "default: " + reason}
-    if kind == "classic":
-        return dataclasses.replace(result, errors="classic", errors_detail=detail)
+    if kind == "classic" or prob.cfg.n_free == 0:  # no free parameter: nothing to estimate
+        return dataclasses.replace(result, errors=kind, errors_detail=detail)
     if kind != "sandwich":
         if n_groups < 2:
             raise ValueError(f"errors='{kind}' needs at least 2 clusters; the fitted values "
