@@ -28,10 +28,10 @@ from tests.helpers import REAL_DATA, REPO
 
 NOTEBOOK_DIR = REPO / "notebooks"
 NOTEBOOKS = ("01_brdf_basics.ipynb", "02_fit_residuals.ipynb", "03_real_measurements.ipynb",
-             "04_model_zoo.ipynb", "05_experimental_design.ipynb")
+             "04_model_zoo.ipynb", "05_experimental_design.ipynb", "06_data_quality.ipynb")
 NOTEBOOK_BUDGET_S = 120.0  # the issue: each notebook runs in under two minutes on 2 cores
 # tighter budgets of single notebooks (alone, on 2 cores; a concurrent overrun only warns)
-NOTEBOOK_BUDGETS_S = {"05_experimental_design.ipynb": 40.0}
+NOTEBOOK_BUDGETS_S = {"05_experimental_design.ipynb": 40.0, "06_data_quality.ipynb": 40.0}
 # The budget is measured by benchmarks/notebook_time.py (each notebook alone); here the three
 # run concurrently on a machine of unknown speed, so only a hang-sized overrun fails and an
 # overrun of the budget is a warning (measured: 163 s for 03 concurrently on a 2-core VM
@@ -150,8 +150,8 @@ async def _execute(nb, ksm, env):
 
 
 def _runnable(name) -> bool:
-    """Notebooks 03 and 04 need the real measured files beside the repository."""
-    return REAL_DATA.exists() or not name.startswith(("03_", "04_"))
+    """Notebooks 03, 04 and 06 need the real measured files beside the repository."""
+    return REAL_DATA.exists() or not name.startswith(("03_", "04_", "06_"))
 
 
 def _kernel_specs(folder) -> KernelSpecManager:
