@@ -176,7 +176,7 @@ def _build(measurement, result, comparison, root: pathlib.Path, resolution: int)
     )
     from ._viewer import embed, write_viewer  # the interactive viewer (viewer/ folder)
 
-    viewer = write_viewer(meas, result, comparison, root)
+    viewer = write_viewer(meas, result, comparison, root, param_rows)
     (root / "index.html").write_text(
         embed(_html(measurement, result, comparison, delta_e, root), viewer), encoding="utf-8"
     )

@@ -16,6 +16,7 @@ from brdffit._cli import app
 from brdffit._io import read_measurement
 from brdffit._models import make_model
 from brdffit._render import evaluator
+from brdffit._report import param_rows
 from brdffit._result import FitResult
 from brdffit._viewer import data, page, serve, tables
 
@@ -107,7 +108,7 @@ def golden_result():
 @pytest.fixture(scope="module")
 def viewer_folder(tmp_path_factory, measurement, golden_result):
     root = tmp_path_factory.mktemp("viewer")
-    html = page.write_viewer(measurement, golden_result, None, root)
+    html = page.write_viewer(measurement, golden_result, None, root, param_rows)
     (root / "index.html").write_text(f"<!doctype html><html><head><meta charset='utf-8'>"
                                      f"</head><body>{html}</body></html>", encoding="utf-8")
     return root

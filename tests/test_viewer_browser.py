@@ -19,6 +19,7 @@ import pytest
 
 from brdffit._io import read_measurement
 from brdffit._render import evaluator
+from brdffit._report import param_rows
 from brdffit._result import ComparisonResult, FitResult
 from brdffit._viewer import page, tables
 
@@ -61,7 +62,7 @@ def fits():
 def page_path(tmp_path_factory, fits):
     root = tmp_path_factory.mktemp("viewer_page")
     m = read_measurement(SYNTHETIC)
-    html = page.write_viewer(m, fits[0], ComparisonResult(fits), root)
+    html = page.write_viewer(m, fits[0], ComparisonResult(fits), root, param_rows)
     index = root / "index.html"
     index.write_text(f"<!doctype html><html><head><meta charset='utf-8'><title>viewer"
                      f"</title></head><body>{html}</body></html>", encoding="utf-8")

@@ -73,9 +73,11 @@ def residual_map(measurement: Measurement, result, chans: list[int]) -> dict:
             "bins": RESIDUAL_BINS, "label": _residual_label(result)}
 
 
-def model_dict(measurement: Measurement, result, chans: list[int], rank: int | None) -> dict:
+def model_dict(measurement: Measurement, result, chans: list[int], rank: int | None,
+               param_rows) -> dict:
     """One model: its table (of the signal the fit compared with the data), the table's
-    interpolation error, residual map, parameter table, warnings and fit statistics."""
+    interpolation error, residual map, parameter table (``param_rows(result)``: the
+    report's (name, value, ± stderr, unit, fixed) rows), warnings and fit statistics."""
     from .._models import MODELS
     from .._plot import _model_of
     from .._render import evaluator
@@ -95,7 +97,8 @@ def model_dict(measurement: Measurement, result, chans: list[int], rank: int | N
         "table": f32(table.values), "phi_d_period": table.phi_d_period_deg,
         "error": tables.interpolation_error(table, evaluate),
         "residuals": residual_map(measurement, result, chans),
-        "params": param_table(result),
+        "params": [{"name": n, "value": v, "stderr": s, "unit": u, "fixed": bool(f)}
+                   for n, v, s, u, f in param_rows(result)],
         "errors": result.describe_errors() if hasattr(result, "describe_errors") else "",
         "warnings": list(getattr(result, "warnings", [])),
         "status": str(getattr(result, "status", result.message)),
@@ -106,14 +109,6 @@ def model_dict(measurement: Measurement, result, chans: list[int], rank: int | N
                   "loss": result.loss},
         "scale": None if getattr(result, "scale", None) is None else result.scale.describe(),
     }
-
-
-def param_table(result) -> list[dict]:
-    """Rows of the parameter table: name, value, standard error, unit, fixed."""
-    from .._report import param_rows
-
-    return [{"name": n, "value": v, "stderr": s, "unit": u, "fixed": bool(f)}
-            for n, v, s, u, f in param_rows(result)]
 
 
 def measured_sphere_table(measurement: Measurement, chans: list[int]) -> dict:
@@ -137,12 +132,13 @@ def rgb_matrix(channels) -> list[list[float]]:
     return np.asarray(channels_to_rgb(eye, list(channels)), dtype=float).tolist()
 
 
-def viewer_data(measurement: Measurement, results: list, ranked: bool) -> dict:
+def viewer_data(measurement: Measurement, results: list, ranked: bool, param_rows) -> dict:
     """Everything the page shows, for ``results`` (FitResults, best first) on
-    ``measurement`` (channels already matching the fits)."""
+    ``measurement`` (channels already matching the fits); ``param_rows`` as for
+    :func:`model_dict`."""
     chans = channel_subset(measurement.channels)
     names = [measurement.channels[j] for j in chans]
-    models = [model_dict(measurement, r, chans, i + 1 if ranked else None)
+    models = [model_dict(measurement, r, chans, i + 1 if ranked else None, param_rows)
               for i, r in enumerate(results)]
     return {
         "channels": names,

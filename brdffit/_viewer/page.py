@@ -26,9 +26,12 @@ def results_of(result, comparison) -> tuple[list, bool]:
     return [result], False
 
 
-def write_viewer(measurement: Measurement, result, comparison, root) -> str:
+def write_viewer(measurement: Measurement, result, comparison, root, param_rows) -> str:
     """Write ``root/viewer/`` for ``result`` (and every model of ``comparison``) fitted to
-    ``measurement``; return the HTML fragment that shows the viewer."""
+    ``measurement``; return the HTML fragment that shows the viewer. ``param_rows(fit)``:
+    the parameter table's (name, value, ± stderr, unit, fixed) rows, as the report's own
+    table shows them (brdffit._report.param_rows; passed in, since the report imports
+    this package)."""
     from .._result import _to_jsonable
 
     folder = pathlib.Path(root) / VIEWER_DIR
@@ -38,7 +41,7 @@ def write_viewer(measurement: Measurement, result, comparison, root) -> str:
     names = list(results[0].channels)
     if names and tuple(names) != tuple(meas.channels):
         meas = meas.select_channels(names)
-    payload = data.viewer_data(meas, results, ranked)
+    payload = data.viewer_data(meas, results, ranked, param_rows)
     text = json.dumps(_to_jsonable(payload), ensure_ascii=False, allow_nan=False,
                       separators=(",", ":"))
     (folder / DATA_FILE).write_text(f"window.BRDFFIT_VIEWER = {text};\n", encoding="utf-8")
