@@ -34,6 +34,7 @@ REFIT_STEPS = 200  # Levenberg–Marquardt steps at most
 # Its stopping tolerances (optimistix's meaning): tighter ones leave the cost unchanged in
 # its 8th digit (benchmarks/README.md, "Export").
 REFIT_RTOL, REFIT_ATOL = 1e-6, 1e-8
+U_LIMIT = 14.0  # |u| cap: sigmoid(14) = 1 − 8e-7 of the range, e^14 ≈ 1.2e6
 EXACT_RMS = 1e-6  # an RMS log difference below this: the mapping is exact (no refit)
 RENDER_RESOLUTION = 64  # sphere renders for the ΔE fidelity
 # the sky environment with a 256-direction quadrature: the same lattice for both renders, so
@@ -152,13 +153,15 @@ class _Transform:
         out = dict(self.fixed)
         i = 0
         for s, size in zip(self.slots, self.sizes, strict=True):
-            ui = u[i:i + size]
+            # a parameter running to a bound would keep the solver stepping u → ±∞ (its
+            # step test is on u): clipped, its gradient vanishes there and the solve ends
+            ui = jnp.clip(u[i:i + size], -U_LIMIT, U_LIMIT)
             i += size
             x = (s.lower + jnp.exp(ui) if math.isinf(s.upper)
                  else s.lower + (s.upper - s.lower) * jax.nn.sigmoid(ui))
             out[s.name] = x if s.per_channel else x[0]
         if len(self.simplex) > 1:
-            w = jax.nn.softmax(u[i:])
+            w = jax.nn.softmax(jnp.clip(u[i:], -U_LIMIT, U_LIMIT))
             out.update({k: w[n] for n, k in enumerate(self.simplex)})
         return out
 
