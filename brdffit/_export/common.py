@@ -137,6 +137,9 @@ def build(target: str, ps: list[Piece], channels, rules: Rules
             dist = "ggx"
             notes.append(f"term {j} ({p.source}): Beckmann lobe replaced by GGX "
                          "(the target has only Trowbridge–Reitz), refitted")
+        if kind == "lobe" and "refracted" in p.source.split(":"):
+            notes.append(f"term {j} ({p.source}): a lobe under the clear coat becomes a lobe "
+                         "on the surface (the target has no refracted lobes), refitted")
         aniso = p.anisotropic and rules.anisotropic
         has_r = rules.lobe_amplitude_per_channel or kind != "lobe"
         fresnel = p.fresnel if kind == "lobe" else "dielectric"
