@@ -160,8 +160,10 @@ def _findings(rec, noise, outliers, cov) -> list[Finding]:
                      f"{d['kind']} (rank correlation of the ratio with the level "
                      f"{d['spearman_level']:+.2f}){offset}"),
             advice=(f"fit without these rows (--exclude-grazing {t - 5:.0f}, "
-                    f"exclude_grazing={t - 5:.0f}); an offset-like break may also be "
-                    "absorbed by --offset (stray light)"),
+                    f"exclude_grazing={t - 5:.0f})"
+                    + ("; a brighter, offset-like break is what stray light does: --offset "
+                       "fits it (b/cos θi)" if d["kind"] == "offset-like" and not d["darker"]
+                       else "")),
             data={"theta_from": t, "factor": d["factor"], "kind": d["kind"]}))
     isolated = [r for r in outliers if not r["edge"]]
     edge = [r for r in outliers if r["edge"]]
