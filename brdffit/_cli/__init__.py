@@ -29,7 +29,6 @@ The modules, split by what a command needs (and so imports) and kept small:
 * ``simulate``: ``simulate``: the acquisition simulator.
 * ``plan``: ``plan``: designed acquisition plans and the simulated adaptive loop.
 * ``inspect``: ``inspect``: a measurement's quality report before any fit.
-* ``inspect``: ``inspect``: a measurement's quality report before any fit.
 * ``tools``: ``models``, ``check``, ``convert``, ``report``, ``demo``.
 * ``data``: ``data list`` and ``data fetch``: the registry of public measured files.
 * ``export``: ``export``: a fit written for a renderer (Mitsuba 3, pbrt-v4, glTF, MaterialX).
@@ -44,7 +43,6 @@ import typer
 from . import data, export, fit, plan, simulate, tools
 from .common import enable_compilation_cache, err_console
 from .helptext import LibraryHelpCommand
-from .inspect import inspect_cmd
 from .inspect import inspect_cmd
 from .view import view_cmd
 
@@ -65,7 +63,6 @@ app = typer.Typer(
 )
 for _name, _command in (
     ("fit", fit.fit_cmd),
-    ("inspect", inspect_cmd),
     ("inspect", inspect_cmd),
     ("compare", fit.compare_cmd),
     ("simulate", simulate.simulate_cmd),
