@@ -202,12 +202,14 @@ def robust_covariance(prob: Problem, x: np.ndarray, kind: str, labels: np.ndarra
     ``"CR3"`` (what ``errors="cluster"`` uses; CR1 beyond CR3_MAX_GROUPS clusters, where
     the two agree and G solves would cost more than the fit) or ``"CR1"``."""
     cr3 = kind == "cluster" and correction == "CR3" and n_groups <= CR3_MAX_GROUPS
+    # A_g whenever CR3 could use it: sandwich and cluster then share one compiled program
+    per_cluster = n_groups <= CR3_MAX_GROUPS
     # segments: G rounded up to a power of two (at least 16), so that files with 7, 13 or 16
     # incidence directions share one compiled program; beyond CR3, one per sample row
     n_seg = (max(16, 1 << (int(n_groups) - 1).bit_length()) if n_groups <= CR3_MAX_GROUPS
              else prob.mask.shape[0])
     sums = _robust_sums_jit(prob.cfg, prob.base, prob.data, prob.wi, prob.wo, jnp.asarray(x),
-                            jnp.asarray(labels), int(n_seg), bool(cr3))
+                            jnp.asarray(labels), int(n_seg), bool(per_cluster))
     A = np.asarray(sums["A"])
     inv, ident = _bread(A)
     n, p = int(np.count_nonzero(prob.mask)), prob.cfg.n_free
