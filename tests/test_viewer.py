@@ -186,3 +186,36 @@ def test_read_fit_reads_a_comparison(tmp_path, golden_result):
     c = serve.read_fit(p)
     assert [r.model_name for r in c.results] == ["cook-torrance", "cook-torrance"]
     assert page.results_of(c.best, c)[1] is True
+
+
+@pytest.mark.slow
+def test_view_writes_the_report_with_the_viewer(tmp_path):
+    """The whole command (a full report: renders, figures, the viewer), without serving."""
+    out = tmp_path / "view"
+    r = runner.invoke(app, ["view", str(SYNTHETIC), str(GOLDEN), "-o", str(out), "--no-serve"])
+    assert r.exit_code == 0, r.output
+    html = (out / "index.html").read_text(encoding="utf-8")
+    assert page.MARKER in html and html.index(page.MARKER) < html.index("<h2>Parameters")
+    assert (out / "viewer" / "data.js").stat().st_size < data_budget(n_models=1)
+
+
+def data_budget(n_models: int) -> int:
+    """An upper bound on data.js (bytes): base64 float32 of the tables, samples, maps."""
+    cells = int(np.prod(tables.MODEL_BINS)) * data.MAX_CHANNELS
+    per_model = 4 * cells + 8 * data.RESIDUAL_BINS**2 * data.MAX_CHANNELS
+    shared = 4 * data.MAX_SAMPLES * (3 + data.MAX_CHANNELS)
+    shared += 4 * int(np.prod(tables.MEASURED_MAX_BINS)) * data.MAX_CHANNELS
+    return int(4 / 3 * (n_models * per_model + shared)) + 200_000  # + JSON text
+
+
+@pytest.mark.slow
+def test_a_merl_size_page_stays_under_5_mb(tmp_path, golden_result):
+    """A noise-free MERL grid (90 × 90 × 180, 1.46 M rows, RGB): the page is ≤ 5 MB."""
+    from brdffit._simulate import Gonioreflectometer, merl_grid, simulate
+
+    m = simulate("red-plastic", merl_grid(), Gonioreflectometer.noise_free(channels="rgb"))
+    html = page.write_viewer(m, golden_result, None, tmp_path, param_rows)
+    size = sum(p.stat().st_size for p in (tmp_path / "viewer").iterdir()) + len(html)
+    assert size <= 5_000_000
+    text = (tmp_path / "viewer" / "data.js").read_text(encoding="utf-8")
+    assert f'"n_shown":{data.MAX_SAMPLES}' in text

@@ -15,7 +15,7 @@ MAX_SAMPLES = 20_000  # measured samples sent to the page (a seeded random subse
 MAX_CHANNELS = 8  # channels sent to the page (evenly chosen beyond)
 SUBSAMPLE_SEED = 0
 RESIDUAL_BINS = 30  # residual map: cells over θh × θd (3° each)
-SLICE_TOL_DEG = (2.5, 7.5)  # samples highlighted: within (θi, azimuth) of the plotted plane
+SLICE_TOL_DEG = (2.5, 7.5)  # samples shown: θi ± 2.5° of the nearest measured θi, azimuth ± 7.5°
 
 
 def f32(a) -> dict:

@@ -104,9 +104,14 @@
              model: models[S.model].meta.name, theta_o: thetaO.slice(), values };
   }
 
-  // samples near the plotted plane: (signed θo, f, nearness in [0, 1])
+  // samples near the plotted plane: (signed θo, f, nearness in [0, 1]); in θi, those
+  // within the tolerance of the nearest measured incidence angle
   function nearSamples() {
-    const [tolT, tolP] = D.slice_tol_deg, out = [];
+    const [tolP] = D.slice_tol_deg.slice(1), out = [];
+    let gap = Infinity;
+    for (let k = 0; k < nSamples; k++) { gap = Math.min(gap, Math.abs(geo[3 * k] - S.thetaI)); }
+    const tolT = D.slice_tol_deg[0] + (Number.isFinite(gap) ? gap : 0);
+    S.nearestGap = gap;
     for (let k = 0; k < nSamples; k++) {
       const ti = geo[3 * k], dp = geo[3 * k + 1], to = geo[3 * k + 2];
       const v = vals[k * nChan + S.channel];
@@ -350,8 +355,9 @@
     drawResidual();
     drawTables();
     drawSpheres();
-    $("bv-tol").textContent = `θi ± ${D.slice_tol_deg[0]}°, azimuth ± ${D.slice_tol_deg[1]}°; ` +
-      `${pts.length} samples`;
+    $("bv-tol").textContent = `θi within ${D.slice_tol_deg[0]}° of the nearest measured ` +
+      `incidence (${S.nearestGap.toFixed(1)}° from the slider), azimuth ± ` +
+      `${D.slice_tol_deg[1]}°; ${pts.length} samples`;
   }
 
   function drawSpheres() {
