@@ -1,5 +1,5 @@
 """Lobes under a smooth dielectric coat: the first-order layered reflection of a base lobe
-seen through the coat's interface (docs/physics.md, "Coated materials", P58).
+seen through the coat's interface (docs/physics.md, "Coated materials", P68).
 
 Light from ωi crosses a smooth interface of relative index η into the coat (Fresnel
 transmittance T(θi) = 1 − F(θi, η)), reaches the base along the refracted direction ωi'
