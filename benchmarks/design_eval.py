@@ -165,23 +165,31 @@ def report(results):
         )
         lines.append("|---|---|---|---|---|---|---|---|")
         ratios = {(k, b): [] for k in KS for b in ("uniform", "in-plane")}
+        kinds = {k: [] for k in KS}  # True for an amplitude (kd, ks, ks1, …)
         for name, per_k in results["k"].items():
             for k, row in per_k.items():
                 for par, d in row["designed"]["rms"].items():
                     u, ip = row["uniform"]["rms"][par], row["in-plane"]["rms"][par]
                     ratios[(int(k), "uniform")].append(u / d)
                     ratios[(int(k), "in-plane")].append(ip / d)
+                    kinds[int(k)].append(par.startswith(("kd", "ks")))
                     lines.append(
                         f"| {name} | {k} | {par} | {d:.3g} | {u:.3g} | {ip:.3g} | "
                         f"{u / d:.2f} | {ip / d:.2f} |"
                     )
-        lines.append("\nMedian ratio over presets and parameters:\n")
-        lines.append("| K | uniform/designed | in-plane/designed |")
-        lines.append("|---|---|---|")
+        lines.append("\nMedian ratio over presets and parameters (all; amplitudes kd, ks…; "
+                     "shape parameters m, η, n, α…):\n")
+        lines.append("| K | uniform/designed | in-plane/designed | amplitudes: uniform, in-plane "
+                     "| shape: uniform, in-plane |")
+        lines.append("|---|---|---|---|---|")
         for k in KS:
+            amp = [i for i, a in enumerate(kinds[k]) if a]
+            shp = [i for i, a in enumerate(kinds[k]) if not a]
+            u, ip = np.array(ratios[(k, "uniform")]), np.array(ratios[(k, "in-plane")])
             lines.append(
-                f"| {k} | {np.median(ratios[(k, 'uniform')]):.2f} | "
-                f"{np.median(ratios[(k, 'in-plane')]):.2f} |"
+                f"| {k} | {np.median(u):.2f} | {np.median(ip):.2f} | "
+                f"{np.median(u[amp]):.2f}, {np.median(ip[amp]):.2f} | "
+                f"{np.median(u[shp]):.2f}, {np.median(ip[shp]):.2f} |"
             )
         lines.append("")
         if "predict" in results:
@@ -199,7 +207,13 @@ def report(results):
                         lines.append(
                             f"| {name} | {k} | {par} | {pr:.3g} | {sd:.3g} | {sd / pr:.2f} |"
                         )
+            names = [n for n, per_k in results["k"].items() for row in per_k.values()
+                     for _ in row["predicted"]]
             q = np.array(q)
+            for name in dict.fromkeys(names):
+                sel = np.array([n == name for n in names])
+                lines.append(f"- {name}: scatter/predicted median {np.median(q[sel]):.2f}, "
+                             f"within ±25 % in {np.mean(np.abs(q[sel] - 1) <= 0.25):.0%}")
             lines.append(
                 f"\nscatter/predicted: median {np.median(q):.2f}, within ±25 % in "
                 f"{np.mean(np.abs(q - 1) <= 0.25):.0%} of {len(q)} (preset, K, "
