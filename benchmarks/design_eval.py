@@ -283,11 +283,15 @@ def main():
         results["predict"] = True
         for name in presets:
             results["k"][name] = case_k(name, seeds, inst)
+            if args.json:
+                pathlib.Path(args.json).write_text(json.dumps(results, indent=1, default=float))
             print(f"# k: {name} done at {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     if "adaptive" in cases:
         results["adaptive"] = {}
         for name in presets:
             results["adaptive"][name] = case_adaptive(name, seeds, inst)
+            if args.json:  # written after every preset: a long run keeps what it has done
+                pathlib.Path(args.json).write_text(json.dumps(results, indent=1, default=float))
             print(f"# adaptive: {name} done at {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     results["wall_s"] = time.perf_counter() - t0
     if args.json:
