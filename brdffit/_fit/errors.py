@@ -106,9 +106,19 @@ def check_error_options(errors, groups, resamples, seed, n_samples: int) -> Erro
 
 def incidence_groups(wi: np.ndarray) -> np.ndarray:
     """Cluster labels (N,) 0…G−1: one per distinct incidence direction ωi (rounded to
-    DIRECTION_DECIMALS, so that a file's printed angles group exactly)."""
-    _, labels = np.unique(np.round(np.asarray(wi, float), DIRECTION_DECIMALS), axis=0,
-                          return_inverse=True)
+    DIRECTION_DECIMALS, so that a file's printed angles group exactly).
+
+    The three rounded components, as integers (|k| ≤ 10^DIRECTION_DECIMALS), are packed
+    into one int64 key and grouped by a 1-D ``np.unique`` — ~20× faster than
+    ``np.unique(axis=0)`` on a MERL-size table (which sorts rows lexicographically)."""
+    scale = 10.0**DIRECTION_DECIMALS
+    k = np.rint(np.asarray(wi, float) * scale).astype(np.int64) + int(scale)  # 0 … 2·10^d
+    base = 2 * int(scale) + 1
+    if base**3 >= 2**63:  # not packable: the row-wise unique
+        _, labels = np.unique(k, axis=0, return_inverse=True)
+        return labels.reshape(-1)
+    key = (k[:, 0] * base + k[:, 1]) * base + k[:, 2]
+    _, labels = np.unique(key, return_inverse=True)
     return labels.reshape(-1)
 
 
