@@ -201,7 +201,7 @@ def test_view_writes_the_report_with_the_viewer(tmp_path):
 
 def data_budget(n_models: int) -> int:
     """An upper bound on data.js (bytes): base64 float32 of the tables, samples, maps."""
-    cells = int(np.prod(tables.MODEL_BINS)) * data.MAX_CHANNELS
+    cells = tables.MODEL_VALUES
     per_model = 4 * cells + 8 * data.RESIDUAL_BINS**2 * data.MAX_CHANNELS
     shared = 4 * data.MAX_SAMPLES * (3 + data.MAX_CHANNELS)
     shared += 4 * int(np.prod(tables.MEASURED_MAX_BINS)) * data.MAX_CHANNELS

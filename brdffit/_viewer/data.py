@@ -91,7 +91,7 @@ def model_dict(measurement: Measurement, result, chans: list[int], rank: int | N
 
     cls = MODELS.get(result.model_name)
     reciprocal = bool(getattr(cls, "RECIPROCAL", getattr(result.model, "RECIPROCAL", True)))
-    table = tables.model_table(evaluate, len(chans), reciprocal)
+    table = tables.model_table(evaluate, len(chans), reciprocal, tables.bins_for(len(chans)))
     return {
         "name": result.model_name, "rank": rank,
         "table": f32(table.values), "phi_d_period": table.phi_d_period_deg,

@@ -24,7 +24,9 @@ import numpy as np
 
 from .._geometry import to_half_diff_np
 
-MODEL_BINS = (90, 45, 12)  # model tables: cells over (u, θd, φd)
+MODEL_BINS = (90, 45, 12)  # model tables: cells over (u, θd, φd), for up to 3 channels
+MODEL_VALUES = 90 * 45 * 12 * 3  # more channels: fewer cells (θh, θd), as many values
+MIN_BINS = (24, 16)  # the fewest (u, θd) cells a model table gets
 MEASURED_MAX_BINS = (32, 32, 16)  # the measured sphere's table: at most these cells
 CURVE_THETA_O_DEG = np.arange(-89.0, 89.5, 1.0)  # the page's in-plane curve: signed θo
 PROBE_THETA_I_STEP_DEG = 0.5  # the error probes: θi every 0.5° (off the 1° slider grid too)
@@ -66,6 +68,16 @@ def from_half_diff_np(th, td, pd) -> tuple[np.ndarray, np.ndarray]:
     h = np.stack([s_h, np.zeros_like(th), c_h], axis=-1)
     wo = 2.0 * np.sum(wi * h, -1)[:, None] * h - wi
     return wi, wo
+
+
+def bins_for(n_channels: int) -> tuple[int, int, int]:
+    """Table cells for ``n_channels``: :data:`MODEL_BINS`, or fewer (u, θd) cells in the
+    same proportion so that cells × channels stays at :data:`MODEL_VALUES`."""
+    nh, nd, npd = MODEL_BINS
+    if nh * nd * npd * n_channels <= MODEL_VALUES:
+        return MODEL_BINS
+    s = math.sqrt(MODEL_VALUES / (nh * nd * npd * n_channels))
+    return (max(MIN_BINS[0], round(nh * s)), max(MIN_BINS[1], round(nd * s)), npd)
 
 
 def model_table(evaluate, n_channels: int, reciprocal: bool, bins=MODEL_BINS) -> Table:

@@ -219,45 +219,52 @@
   }
 
   // a unit sphere under an orthographic camera (+z) and a point light of radiance π, so a
-  // white Lambertian facing it reflects 1 (as brdffit._render's renders)
-  function drawSphere(id, T) {
-    const cv = $(id), g = cv.getContext("2d"), N = cv.width;
-    const img = g.createImageData(N, N), out = new Float64Array(T.c), L = S.light;
-    let covered = 0, lit = 0;
+  // white Lambertian facing it reflects 1 (as brdffit._render's renders); linear sRGB
+  // radiance per pixel, NaN where the BRDF is undefined (no data near), null outside
+  function renderSphere(T, N) {
+    const out = new Float64Array(T.c), L = S.light, px_ = [];
+    let covered = 0, lit = 0, peak = 0;
     for (let py = 0; py < N; py++) {
       for (let px = 0; px < N; px++) {
         const x = -1 + (px + 0.5) * 2 / N, y = 1 - (py + 0.5) * 2 / N, r2 = x * x + y * y;
-        const o = 4 * (py * N + px);
-        if (r2 >= 1) { img.data[o] = img.data[o + 1] = img.data[o + 2] = 255; img.data[o + 3] = 255; continue; }
-        const n = [x, y, Math.sqrt(1 - r2)];
+        if (r2 >= 1) { px_.push(null); continue; }
+        const n = [x, y, Math.sqrt(1 - r2)]; // Duff et al. 2017 frame, as shading_frames
         const sign = n[2] >= 0 ? 1 : -1, a = -1 / (sign + n[2]), b = n[0] * n[1] * a;
         const t = [1 + sign * n[0] * n[0] * a, sign * b, -sign * n[0]];
         const bt = [b, sign + n[1] * n[1] * a, -n[1]];
         const loc = (w) => [w[0] * t[0] + w[1] * t[1] + w[2] * t[2],
           w[0] * bt[0] + w[1] * bt[1] + w[2] * bt[2], w[0] * n[0] + w[1] * n[1] + w[2] * n[2]];
         const wi = loc(L), wo = loc([0, 0, 1]);
-        let rgb = [0, 0, 0], ok = true;
+        const rgb = [0, 0, 0];
         if (wi[2] > 0) {
           lit++;
           interpolate(T, wi, wo, out);
+          let ok = true;
           for (let j = 0; j < T.c; j++) {
             if (!Number.isFinite(out[j])) { ok = false; break; }
             for (let k = 0; k < 3; k++) { rgb[k] += out[j] * D.rgb[j][k] * Math.PI * wi[2]; }
           }
-          if (ok) { covered++; }
+          if (!ok) { px_.push(NaN); continue; }
+          covered++;
+          peak = Math.max(peak, rgb[0], rgb[1], rgb[2]);
         }
-        if (!ok) {
-          const chk = ((px >> 3) + (py >> 3)) & 1 ? 170 : 200;
-          rgb = [chk, chk, chk];
-          img.data[o] = rgb[0]; img.data[o + 1] = rgb[1]; img.data[o + 2] = rgb[2];
-        } else {
-          img.data[o] = srgb(rgb[0]); img.data[o + 1] = srgb(rgb[1]); img.data[o + 2] = srgb(rgb[2]);
-        }
-        img.data[o + 3] = 255;
+        px_.push(rgb);
       }
     }
+    return { px: px_, coverage: lit ? covered / lit : 0, peak };
+  }
+
+  function paintSphere(id, r, exposure) {
+    const cv = $(id), g = cv.getContext("2d"), N = cv.width, img = g.createImageData(N, N);
+    r.px.forEach((rgb, i) => {
+      const o = 4 * i, px = i % N, py = Math.floor(i / N);
+      let v;
+      if (rgb === null) { v = [255, 255, 255]; } else if (Number.isNaN(rgb)) {
+        const chk = ((px >> 3) + (py >> 3)) & 1 ? 170 : 200; v = [chk, chk, chk];
+      } else { v = rgb.map((x) => srgb(x * exposure)); }
+      img.data[o] = v[0]; img.data[o + 1] = v[1]; img.data[o + 2] = v[2]; img.data[o + 3] = 255;
+    });
     g.putImageData(img, 0, 0);
-    return lit ? covered / lit : 0;
   }
 
   function diverging(v, lim) {
@@ -343,7 +350,8 @@
     const L = S.light, th = Math.acos(L[2]) / DEG, ph = Math.atan2(L[1], L[0]) / DEG;
     $("bv-light").textContent = `Light direction (world, camera along +z): θ ${th.toFixed(1)}°` +
       `, φ ${ph.toFixed(1)}°; point light; measured data cover ` +
-      `${(100 * covM).toFixed(0)}% of the lit sphere.`;
+      `${(100 * covM).toFixed(0)}% of the lit sphere; exposure ×${S.exposure.toPrecision(3)} ` +
+      `(both spheres), sRGB.`;
   }
 
   function draw() {
@@ -360,9 +368,16 @@
       `${D.slice_tol_deg[1]}°; ${pts.length} samples`;
   }
 
+  // one exposure for both spheres: the fitted sphere's brightest pixel at display white
+  // when it is brighter than white or darker than a tenth of it, else 1
   function drawSpheres() {
-    drawSphere("bv-sphere-model", models[S.model].T);
-    lightText(drawSphere("bv-sphere-measured", measuredT));
+    const N = $("bv-sphere-model").width;
+    const fit = renderSphere(models[S.model].T, N), meas = renderSphere(measuredT, N);
+    const exposure = fit.peak > 1 || (fit.peak > 0 && fit.peak < 0.1) ? 1 / fit.peak : 1;
+    paintSphere("bv-sphere-model", fit, exposure);
+    paintSphere("bv-sphere-measured", meas, exposure);
+    S.exposure = exposure;
+    lightText(meas.coverage);
   }
 
   // -- controls ---------------------------------------------------------------------------
