@@ -10,6 +10,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 LOOP_EMITTERS_FLAG = "--xla_cpu_use_fusion_emitters=false"
 
 
@@ -62,3 +64,16 @@ def pytest_collection_modifyitems(session, config, items):
     """Move the slowest files to the front, keeping the order of tests within each file."""
     rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable sort
+
+
+@pytest.fixture(autouse=True)
+def _no_persistent_jax_cache_in_process(monkeypatch):
+    """Commands run in-process (typer's CliRunner) would turn on JAX's persistent
+    compilation cache for the rest of the worker process, and every later test in it would
+    then store its programs (an optimistix solver program cannot be serialised: a test of
+    another file failed when it shared the worker). In-process commands skip it; the
+    function itself, and commands in subprocesses, are unaffected."""
+    for name, mod in list(sys.modules.items()):
+        if (name.startswith("brdffit._cli.") and name != "brdffit._cli.common"
+                and hasattr(mod, "enable_compilation_cache")):
+            monkeypatch.setattr(mod, "enable_compilation_cache", lambda: None)
