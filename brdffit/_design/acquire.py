@@ -251,17 +251,23 @@ def acquire(
     init = None
     reason = f"{stop.max_rounds} rounds done"
     for r in range(stop.max_rounds):
-        plan = design(
-            pr.model,
-            pr,
-            inst,
-            n=batch,
-            criterion=criterion,
-            target=target,
-            n_candidates=n_candidates,
-            seed=seed + r,
-            start=last,
-        )
+        try:
+            plan = design(
+                pr.model,
+                pr,
+                inst,
+                n=batch,
+                criterion=criterion,
+                target=target,
+                n_candidates=n_candidates,
+                seed=seed + r,
+                start=last,
+            )
+        except ValueError as e:
+            if not rounds:
+                raise
+            reason = f"the next batch could not be designed ({e})"
+            break
         est = plan.budget
         if parts:
             L0, D0 = plan.arms()

@@ -53,9 +53,11 @@ def gains(st: _State, M: np.ndarray, n: float | np.ndarray = 1.0) -> np.ndarray:
     A = st.X @ Minv  # batched BLAS products: einsum here is ~10× slower
     q = np.sum(A * st.X, axis=-1)
     if st.W is None:
-        return np.mean(np.log1p(n * q), axis=0)
+        g = np.mean(np.log1p(np.maximum(n * q, -1.0 + 1e-300)), axis=0)
+        return np.where(np.isfinite(g), g, -np.inf)
     B = A @ st.W
-    return np.mean(n * np.sum(B * A, axis=-1) / (1.0 + n * q), axis=0)
+    g = np.mean(n * np.sum(B * A, axis=-1) / (1.0 + n * q), axis=0)
+    return np.where(np.isfinite(g), g, -np.inf)
 
 
 def _closeness(st: _State, i: int) -> np.ndarray:

@@ -214,8 +214,13 @@ def _from_fit(model, result: FitResult, fixed, draws: int, rng) -> Prior:
             "determined); use a parameter box instead"
         )
     # a tiny ridge keeps a near-singular covariance invertible
-    cov = cov + np.diag(1e-12 * np.maximum(np.abs(mean), 1e-6) ** 2)
-    L = np.linalg.cholesky(cov)
+    cov = 0.5 * (cov + cov.T) + np.diag(1e-12 * np.maximum(np.abs(mean), 1e-6) ** 2)
+    try:
+        L = np.linalg.cholesky(cov)
+    except np.linalg.LinAlgError:
+        raise ValueError(
+            "prior: the fit result's covariance is not positive definite; use a parameter box"
+        ) from None
     z = rng.standard_normal((draws, len(labels))) if draws > 1 else np.zeros((1, len(labels)))
     th = mean + z @ L.T
     params = {p.name: p for p in cls.PARAMS}
