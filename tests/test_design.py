@@ -11,6 +11,7 @@ from typer.testing import CliRunner
 
 import brdffit as bf
 from brdffit._cli import app
+from brdffit._design.acquire import combine_budgets
 from brdffit._design.candidates import angle_deg, candidates, limits
 from brdffit._design.fisher import fisher_rows
 from brdffit._design.greedy import criterion_value, select
@@ -19,6 +20,7 @@ from brdffit._design.tour import move_times, path_time, tour
 from tests.helpers import EXACT
 
 N_CAND, DRAWS, K = 2000, 4, 12
+FIT_PAD = 64  # every fit here and in acquire is padded to this: one compiled fit program
 PRESET = "red-plastic"
 # the design's predicted standard error vs the fit's own classic one, on one session
 PREDICTED_VS_FIT = 0.25
@@ -70,7 +72,7 @@ def test_predicted_errors_match_the_fit_and_the_scatter(plan, quiet):
             bf.simulate(PRESET, plan, quiet, seed=seed),
             "cook-torrance",
             errors="classic",
-            init=truth,
+            pad_to=FIT_PAD,
         )
         assert r.converged
         est.append([r.params[k] for k in plan.labels])
@@ -140,7 +142,7 @@ def test_prior_sources(plan, quiet):
         bf.simulate(PRESET, plan, quiet, seed=1),
         "cook-torrance",
         errors="classic",
-        init=bf.preset(PRESET).truth(),
+        pad_to=FIT_PAD,
     )
     pr = make_prior("cook-torrance", fit_like, draws=DRAWS)
     assert pr.labels == tuple(fit_like.param_labels)
@@ -185,7 +187,7 @@ def test_plan_file_round_trip_and_errors(plan, quiet, tmp_path):
             bf.read_plan(f)
 
 
-def test_acquire_stops_on_target_and_budget(quiet):
+def test_acquire_stops_on_target(quiet):
     calls = []
 
     class Lab:  # a device driver by the documented protocol
@@ -205,6 +207,30 @@ def test_acquire_stops_on_target_and_budget(quiet):
     assert calls and len(res.rounds) == len(calls)
     assert res.fit.stderr["m"] <= 0.002 and res.fit.stderr["eta"] <= 0.05
     assert res.measurement.n_samples == sum(calls)
+    # one session of two batches: calibration and dark frames once, the rest adds up
+    b = res.rounds[0].plan.budget
+    two = combine_budgets(quiet, [b, b], extra_move_s=3.0)
+    assert two.calibration_shots == b.calibration_shots and two.dark_frames == b.dark_frames
+    assert two.positions == 2 * b.positions and two.exposures == 2 * b.exposures
+    assert two.shots == 2 * b.exposures + b.dark_frames + b.calibration_shots
+    assert abs(two.move_time_s - (2 * b.move_time_s + 3.0)) < 1e-9
+    with pytest.raises(ValueError, match="does not pay for one batch"):
+        bf.acquire(
+            quiet,
+            PRESET,
+            "cook-torrance",
+            PRESET,
+            bf.Stop(max_shots=5),
+            batch=8,
+            n_candidates=N_CAND,
+            draws=DRAWS,
+        )
+    with pytest.raises(ValueError, match="target 'rough'"):
+        bf.acquire(quiet, PRESET, "cook-torrance", PRESET, bf.Stop(target_stderr={"rough": 1}))
+
+
+@pytest.mark.slow
+def test_acquire_stops_on_budget(quiet):
     again = bf.acquire(
         quiet,
         PRESET,
@@ -220,19 +246,6 @@ def test_acquire_stops_on_target_and_budget(quiet):
     assert again.budget.shots <= 70 and len(again.rounds) >= 1
     # one session: calibration once, however many rounds
     assert again.budget.calibration_shots == quiet.calibration_shots
-    with pytest.raises(ValueError, match="does not pay for one batch"):
-        bf.acquire(
-            quiet,
-            PRESET,
-            "cook-torrance",
-            PRESET,
-            bf.Stop(max_shots=5),
-            batch=8,
-            n_candidates=N_CAND,
-            draws=DRAWS,
-        )
-    with pytest.raises(ValueError, match="target 'rough'"):
-        bf.acquire(quiet, PRESET, "cook-torrance", PRESET, bf.Stop(target_stderr={"rough": 1}))
 
 
 def run(*args):
