@@ -20,6 +20,7 @@ report never leaves a half-written folder, and an existing one is only replaced 
 """
 
 import dataclasses
+from collections.abc import Sequence
 import html
 import json
 import os
@@ -76,13 +77,23 @@ def write_report(
     *,
     comparison=None,
     resolution: int = REPORT_RESOLUTION,
+    exports: Sequence[str] = (),
 ) -> Report:
     """Write a report folder on ``result`` (a FitResult) fitted to ``measurement``.
 
     ``result`` may also be a ComparisonResult: its best fit is reported and its ranking
-    table shown (or pass ``comparison=`` beside a FitResult). Returns a :class:`Report`.
-    Raises ``FileExistsError`` when ``out_dir`` exists and ``force`` is False.
+    table shown (or pass ``comparison=`` beside a FitResult). The report carries the
+    measurement's inspection (:func:`brdffit.inspect`: its findings and advice, and
+    ``inspection.json``) and, for each renderer in ``exports`` (``"mitsuba"``, ``"pbrt"``,
+    ``"gltf"``, ``"materialx"``), the exported material under ``exports/`` with its fidelity.
+    Returns a :class:`Report`. Raises ``FileExistsError`` when ``out_dir`` exists and
+    ``force`` is False.
     """
+    if exports:
+        from ._export import target_module
+
+        for t in exports:
+            target_module(t)  # an unknown target fails before any work
     if hasattr(result, "results") and hasattr(result, "best"):
         comparison, result = result, result.best
     out = pathlib.Path(out_dir)
@@ -95,7 +106,7 @@ def write_report(
         raise FileNotFoundError(f"{out}: folder {parent} does not exist")
     tmp = pathlib.Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=parent))
     try:
-        delta_e = _build(measurement, result, comparison, tmp, resolution)
+        delta_e = _build(measurement, result, comparison, tmp, resolution, tuple(exports))
         files = sorted(p.relative_to(tmp) for p in tmp.rglob("*") if p.is_file())
         os.chmod(tmp, created_mode(DIR_MODE))  # mkdtemp makes 0o700; mkdir() would not
         if out.exists():
@@ -111,7 +122,8 @@ def write_report(
     return Report(out, out / "index.html", [out / f for f in files], delta_e)
 
 
-def _build(measurement, result, comparison, root: pathlib.Path, resolution: int):
+def _build(measurement, result, comparison, root: pathlib.Path, resolution: int,
+           exports: tuple[str, ...] = ()):
     from . import _plot, _render
 
     for sub in ("figures", "renders", "slices"):
@@ -174,12 +186,15 @@ def _build(measurement, result, comparison, root: pathlib.Path, resolution: int)
     (root / "result.json").write_text(
         json.dumps(summary, indent=2, ensure_ascii=False, allow_nan=False), encoding="utf-8"
     )
+    from ._report_extra import exports_html, inspection_html, write_exports, write_inspection
     from ._viewer import embed, write_viewer  # the interactive viewer (viewer/ folder)
 
+    extra = inspection_html(write_inspection(measurement, root))
+    extra += exports_html(write_exports(result, exports, root))
     viewer = write_viewer(meas, result, comparison, root, param_rows)
-    (root / "index.html").write_text(
-        embed(_html(measurement, result, comparison, delta_e, root), viewer), encoding="utf-8"
-    )
+    page = _html(measurement, result, comparison, delta_e, root)
+    page = page.replace("<h2>Fit quality</h2>", extra + "<h2>Fit quality</h2>", 1)
+    (root / "index.html").write_text(embed(page, viewer), encoding="utf-8")
     return delta_e
 
 

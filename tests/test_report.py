@@ -33,7 +33,7 @@ def result(measurement):
 @pytest.fixture(scope="module")
 def report(tmp_path_factory, measurement, result):
     out = tmp_path_factory.mktemp("rep") / "report"
-    return brdffit.write_report(measurement, result, out, resolution=40)
+    return brdffit.write_report(measurement, result, out, resolution=40, exports=("pbrt",))
 
 
 def test_report_files(report):
@@ -53,6 +53,26 @@ def test_report_files(report):
         assert rel in page, rel  # the page shows or links everything
     assert "ΔE" in page and "cook-torrance" in page
     assert not [p for p in out.parent.iterdir() if p.name.startswith(".")]  # no temp left
+
+
+def test_report_has_the_inspection_and_the_exports(report):
+    import json
+
+    out = report.out_dir
+    page = report.index.read_text(encoding="utf-8")
+    assert "Data quality (<code>brdffit inspect</code>)" in page
+    inspection = json.loads((out / "inspection.json").read_text(encoding="utf-8"))
+    assert inspection["n_samples"] > 0
+    assert "Renderer exports" in page and "exports/material-pbrt.pbrt" in page
+    meta = json.loads((out / "exports" / "material-pbrt.export.json").read_text())
+    rms = meta["fidelity"]["rms_log_difference"]
+    assert meta["target"] == "pbrt" and f"{rms:.3g}" in page
+
+
+def test_report_refuses_an_unknown_export_target(measurement, result, tmp_path):
+    with pytest.raises(ValueError, match="unknown export target 'blender'"):
+        brdffit.write_report(measurement, result, tmp_path / "r", exports=("blender",))
+    assert not (tmp_path / "r").exists()
 
 
 def test_report_json(report, result):

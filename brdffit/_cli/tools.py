@@ -173,11 +173,23 @@ def report_cmd(
     resolution: int = typer.Option(96, "--resolution", min=16, max=1024,
                                    help="sphere render size in pixels"),
     force: bool = typer.Option(False, "--force", help="replace an existing report folder"),
+    export: str | None = typer.Option(None, "--export", show_default=False,
+                                      help="also export the fit to these renderers "
+                                           "(comma-separated: mitsuba, pbrt, gltf, materialx) "
+                                           "into the report, with their fidelity"),
 ) -> None:
-    """Write a report folder (figures, EXR/PNG sphere renders, θh×θd slices, index.html)."""
+    """Write a report folder (figures, EXR/PNG sphere renders, θh×θd slices, the data's
+    inspection, renderer exports, index.html with an interactive viewer)."""
     out = pathlib.Path(output)
     if out.exists() and not force:
         fail(f"{escape(output)} exists; use --force to replace it")
+    targets = tuple(t.strip() for t in (export or "").split(",") if t.strip())
+    from .export import TARGET_CHOICES
+
+    for t in targets:
+        if t not in TARGET_CHOICES:
+            fail(f"unknown target '{escape(t)}' for --export (choose from "
+                 f"{', '.join(TARGET_CHOICES)})")
     rp = pathlib.Path(result_json)
     if not rp.is_file():
         fail(f"no such file: {escape(result_json)}")
@@ -198,7 +210,8 @@ def report_cmd(
         if tuple(names) != tuple(measurement.channels):
             measurement = measurement.select_channels(names)
         with status("writing the report"):
-            report = write_report(measurement, result, out, force=force, resolution=resolution)
+            report = write_report(measurement, result, out, force=force, resolution=resolution,
+                                  exports=targets)
     _print_report(report)
 
 
