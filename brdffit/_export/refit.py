@@ -30,6 +30,10 @@ from .._render.colour import channels_to_rgb
 from .material import RendererMaterial
 
 N_PAIRS = 6144  # direction pairs of the refit (and, with another seed, of the fidelity)
+# residuals per refit at most (pairs × channels): a 31-band pbrt refit (≈ 95 parameters) took
+# 788 s with 6 144 pairs; spectral fits get fewer pairs (benchmarks/README.md, "Export")
+MAX_RESIDUALS = 3 * N_PAIRS
+MIN_PAIRS = 1024
 REFIT_STEPS = 200  # Levenberg–Marquardt steps at most
 # Its stopping tolerances (optimistix's meaning): tighter ones leave the cost unchanged in
 # its 8th digit (benchmarks/README.md, "Export").
@@ -73,6 +77,11 @@ class Fidelity:
                 f"ΔE2000 point light mean {self.delta_e_point[0]:.2f} "
                 f"(p95 {self.delta_e_point[1]:.2f}), environment mean "
                 f"{self.delta_e_environment[0]:.2f} (p95 {self.delta_e_environment[1]:.2f})")
+
+
+def pairs_for(n_channels: int) -> int:
+    """Direction pairs of a refit with ``n_channels`` channels (see MAX_RESIDUALS)."""
+    return int(max(MIN_PAIRS, min(N_PAIRS, MAX_RESIDUALS // max(n_channels, 1))))
 
 
 def _hemisphere(rng, n):
@@ -202,7 +211,7 @@ def refit(material: RendererMaterial, start: dict, result, alpha: float
 
     if not material.slots:
         return dict(start), 0
-    wi, wo = direction_set(alpha, seed=0)
+    wi, wo = direction_set(alpha, seed=0, n=pairs_for(len(material.channels)))
     f_s = source_values(result, wi, wo, material.channels)
     eps = _floor(f_s)
     g = geometry(jnp.asarray(wi), jnp.asarray(wo))
@@ -224,7 +233,7 @@ def fidelity(material: RendererMaterial, values: dict, result, alpha: float,
              refit_steps: int = 0, exact: bool | None = None,
              renders: bool = True) -> Fidelity:
     """:class:`Fidelity` of ``values`` against the fitted BRDF (independent directions)."""
-    wi, wo = direction_set(alpha, seed=1)
+    wi, wo = direction_set(alpha, seed=1, n=pairs_for(len(material.channels)))
     rms, mx = _log_difference(material, values, result, wi, wo)
     nan2 = (math.nan, math.nan)
     de_p, de_e = (_delta_e(material, values, result, light) for light in
