@@ -20,13 +20,13 @@ report never leaves a half-written folder, and an existing one is only replaced 
 """
 
 import dataclasses
-from collections.abc import Sequence
 import html
 import json
 import os
 import pathlib
 import shutil
 import tempfile
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np

@@ -62,7 +62,7 @@ def rst_tables_to_markdown(text: str) -> str:
                     continue
                 cells = [cur[bounds[c]:bounds[c + 1]].strip() for c in range(len(spans))]
                 if rows and not cells[0]:
-                    rows[-1] = [f"{a} {b}".strip() for a, b in zip(rows[-1], cells)]
+                    rows[-1] = [f"{a} {b}".strip() for a, b in zip(rows[-1], cells, strict=True)]
                 else:
                     rows.append(cells)
                 i += 1

@@ -223,9 +223,8 @@ def test_export_writes_files_and_refuses_to_overwrite(tmp_path):
 def test_cli_export_of_a_fit_json(tmp_path):
     """`brdffit fit -o` then `brdffit export --to pbrt` / `--to mitsuba --preview`; bad inputs
     are one line and exit 2."""
-    from tests.test_cli import run
-
     from tests.helpers import SYNTHETIC
+    from tests.test_cli import run
 
     fit_json = tmp_path / "fit.json"
     r = run("fit", SYNTHETIC / "red-plastic-hemispherical.csv", "--model", "ggx", "-o", fit_json)

@@ -8,9 +8,7 @@ over random parameters in their ranges); finite gradients at the normal and at g
 clear errors for impossible option sets. Recovery of a simulated car-paint session: slow.
 """
 
-import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest

@@ -28,7 +28,6 @@ import dataclasses
 import math
 
 import jax.numpy as jnp
-import numpy as np
 
 from .._fresnel import fresnel_conductor, fresnel_dielectric
 from .._geometry import Geometry

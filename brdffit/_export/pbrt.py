@@ -11,8 +11,9 @@ Lambert kd                  ``diffuse``, ``reflectance`` R = kd / w (pbrt clamps
 GGX lobe ks, α, Fresnel     ``conductor``: f = F D G / (4 cosθi cosθo), D Trowbridge–Reitz,
                             G = 1/(1 + Λi + Λo) (height-correlated Smith, brdffit's default),
                             ``"float roughness"`` = α with ``"bool remaproughness" false``
-                            (the default true maps roughness r to α = √r: github.com/mmp/pbrt-v4/issues/479;
-                            anisotropic: ``uroughness`` = αx, ``vroughness`` = αy);
+                            (the default true maps roughness r to α = √r, see
+                            github.com/mmp/pbrt-v4/issues/479; anisotropic:
+                            ``uroughness`` = αx, ``vroughness`` = αy)
   dielectric η              ``eta`` = η, ``k`` = 0 (FrComplex with κ = 0 is the dielectric
                             Fresnel for light from outside)
   conductor η + iκ          ``eta`` = η, ``k`` = κ (spectra)

@@ -260,9 +260,8 @@ ENVIRONMENT = None  # set below (the lighting module is imported lazily)
 
 def _delta_e(material, values, result, lighting) -> tuple[float, float]:
     from .._render.delta_e import delta_e_2000
-    from .._render.sphere import render_sphere
-
     from .._render.lighting import SkyEnvironment
+    from .._render.sphere import render_sphere
 
     if lighting is None:
         lighting = SkyEnvironment(samples=ENV_SAMPLES)

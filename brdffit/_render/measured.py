@@ -87,28 +87,9 @@ class MeasuredBRDF:
     def _trilinear(self, th, td, pd) -> np.ndarray:
         """Trilinear interpolation between cell centres over the defined corners; NaN where
         the query's own cell is undefined (so the mask is exactly the table's)."""
-        nh, nd, npd = self.bins
         c = len(self.channels)
         table = self.table.reshape(-1, c)
-        x = (np.sqrt(np.clip(th / (math.pi / 2), 0.0, 1.0)) * nh - 0.5,
-             td / (math.pi / 2) * nd - 0.5,
-             np.mod(pd, math.pi) / math.pi * npd - 0.5)
-        lo = [np.floor(v).astype(int) for v in x]
-        fr = [v - k for v, k in zip(x, lo, strict=True)]
-        num = np.zeros((th.size, c))
-        den = np.zeros((th.size, c))
-        for corner in range(8):
-            bits = [(corner >> k) & 1 for k in range(3)]
-            ih = np.clip(lo[0] + bits[0], 0, nh - 1)
-            idd = np.clip(lo[1] + bits[1], 0, nd - 1)
-            ip = np.mod(lo[2] + bits[2], npd)  # φd is periodic
-            w = np.ones(th.size)
-            for k in range(3):
-                w *= fr[k] if bits[k] else 1.0 - fr[k]
-            v = table[(ih * nd + idd) * npd + ip]
-            ok = np.isfinite(v)
-            num += np.where(ok, v, 0.0) * w[:, None]
-            den += ok * w[:, None]
+        num, den = trilinear(table, self.bins, cell_coordinates(th, td, pd, self.bins))
         f = num / np.maximum(den, TINY)
         own = table[self._cell(th, td, pd)]
         return np.where(np.isfinite(own) & (den > 0), f, np.nan)
@@ -125,6 +106,40 @@ class MeasuredBRDF:
         below = (wi.reshape(-1, 3)[:, 2] <= 0) | (wo.reshape(-1, 3)[:, 2] <= 0)
         f[below] = 0.0
         return f.reshape(*wi.shape[:-1], len(self.channels))
+
+
+def cell_coordinates(th, td, pd, bins, period: float = math.pi):
+    """Continuous cell coordinates (cell centres at integers) of half/difference angles in
+    a table over (√(θh/90°), θd, φd mod ``period``) with ``bins`` = (nh, nd, nφ) cells."""
+    nh, nd, npd = bins
+    return (np.sqrt(np.clip(th / (math.pi / 2), 0.0, 1.0)) * nh - 0.5,
+            np.clip(td / (math.pi / 2), 0.0, 1.0) * nd - 0.5,
+            np.mod(pd, period) / period * npd - 0.5)
+
+
+def trilinear(flat: np.ndarray, bins, x) -> tuple[np.ndarray, np.ndarray]:
+    """(Σ w v, Σ w) over the 8 corner cells of each query at cell coordinates ``x``
+    (:func:`cell_coordinates`) in the (nh·nd·nφ, C) table ``flat``, over the defined
+    (finite) corners only; θh and θd clamp at the edges, φd wraps."""
+    nh, nd, npd = bins
+    n, c = x[0].size, flat.shape[-1]
+    lo = [np.floor(v).astype(int) for v in x]
+    fr = [v - k for v, k in zip(x, lo, strict=True)]
+    num = np.zeros((n, c))
+    den = np.zeros((n, c))
+    for corner in range(8):
+        bits = [(corner >> k) & 1 for k in range(3)]
+        ih = np.clip(lo[0] + bits[0], 0, nh - 1)
+        idd = np.clip(lo[1] + bits[1], 0, nd - 1)
+        ip = np.mod(lo[2] + bits[2], npd)  # φd is periodic
+        w = np.ones(n)
+        for k in range(3):
+            w *= fr[k] if bits[k] else 1.0 - fr[k]
+        v = flat[(ih * nd + idd) * npd + ip]
+        ok = np.isfinite(v)
+        num += np.where(ok, v, 0.0) * w[:, None]
+        den += ok * w[:, None]
+    return num, den
 
 
 def auto_bins(n_samples: int) -> int:

@@ -23,6 +23,7 @@ import math
 import numpy as np
 
 from .._geometry import to_half_diff_np
+from .._render.measured import cell_coordinates, trilinear
 
 MODEL_BINS = (90, 45, 12)  # model tables: cells over (u, θd, φd), for up to 3 channels
 MODEL_VALUES = 90 * 45 * 12 * 3  # more channels: fewer cells (θh, θd), as many values
@@ -110,25 +111,8 @@ def interpolate(table: Table, wi, wo) -> np.ndarray:
     c = table.values.shape[-1]
     flat = table.values.reshape(-1, c).astype(float)
     period = np.deg2rad(table.phi_d_period_deg)
-    x = (np.sqrt(np.clip(th / (math.pi / 2), 0.0, 1.0)) * nh - 0.5,
-         np.clip(td / (math.pi / 2), 0.0, 1.0) * nd - 0.5,
-         np.mod(pd, period) / period * npd - 0.5)
-    lo = [np.floor(v).astype(int) for v in x]
-    fr = [v - k for v, k in zip(x, lo, strict=True)]
-    num = np.zeros((th.size, c))
-    den = np.zeros((th.size, c))
-    for corner in range(8):
-        bits = [(corner >> k) & 1 for k in range(3)]
-        ih = np.clip(lo[0] + bits[0], 0, nh - 1)
-        idd = np.clip(lo[1] + bits[1], 0, nd - 1)
-        ip = np.mod(lo[2] + bits[2], npd)  # φd is periodic
-        w = np.ones(th.size)
-        for k in range(3):
-            w *= fr[k] if bits[k] else 1.0 - fr[k]
-        v = flat[(ih * nd + idd) * npd + ip]
-        ok = np.isfinite(v)
-        num += np.where(ok, v, 0.0) * w[:, None]
-        den += ok * w[:, None]
+    x = cell_coordinates(th, td, pd, table.bins, period)
+    num, den = trilinear(flat, table.bins, x)
     own_h = np.clip(np.floor(x[0] + 0.5).astype(int), 0, nh - 1)
     own_d = np.clip(np.floor(x[1] + 0.5).astype(int), 0, nd - 1)
     own_p = np.mod(np.floor(x[2] + 0.5).astype(int), npd)
