@@ -190,6 +190,7 @@ def test_pbrt_exact_mapping_and_the_transcription_agree():
     assert np.max(rel(theirs, fit)) < 1e-9
 
 
+@pytest.mark.slow
 def test_pbrt_refits_per_channel_ks_and_beckmann_with_eta_k_spectra():
     result = fake_result("fresnel-diffuse+beckmann", ("450nm", "550nm", "650nm"),
                          kd=[0.1, 0.3, 0.5], ks=[0.1, 0.3, 0.6], alpha=0.25, eta=1.5)

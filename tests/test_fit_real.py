@@ -18,6 +18,9 @@ import brdffit
 from tests.helpers import FIT_PAD_MONO, REAL_COST_SLACK, SCIPY_CHECKED_MODELS, real_file
 
 FILES = [("cornell", "acryl_blue.astm"), ("cornell", "cayman.astm"), ("zemax", "BrownVinyl.bsdf")]
+# The acrylic's scipy multi-start takes ~50 s per model (its lobe is finer than the sampling,
+# so every start works hard); it runs with the slow tests, the other two files by default.
+SLOW_FILES = {"acryl_blue.astm"}
 CORNELL_CHANNEL = "550nm"
 OPEN_END = 1e-9  # scipy's bounds are closed: open ends are moved inside by this (relative)
 GRID = 3  # scipy starts per shape parameter
@@ -30,7 +33,8 @@ def load(parts) -> brdffit.Measurement:
     return meas
 
 
-@pytest.fixture(scope="module", params=FILES, ids=[f[1] for f in FILES])
+@pytest.fixture(scope="module", ids=[f[1] for f in FILES], params=[
+    pytest.param(f, marks=pytest.mark.slow) if f[1] in SLOW_FILES else f for f in FILES])
 def measurement(request):
     return load(request.param)
 
@@ -99,7 +103,8 @@ DIFFUSE_MIN_POSITIVE = 0.5
 BEST_MODEL = {"acryl_blue.astm": "torrance-sparrow", "cayman.astm": "cook-torrance"}
 
 
-@pytest.mark.parametrize("name", sorted(BEST_MODEL))
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW_FILES
+                                  else n for n in sorted(BEST_MODEL)])
 def test_default_loss_fits_the_diffuse_level_of_real_paints(name):
     meas = brdffit.read_measurement(real_file("cornell", name))
     assert meas.sigma is None

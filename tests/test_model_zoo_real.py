@@ -19,8 +19,11 @@ CASES = [  # file, channel, composition, the issue's ceiling on cost / Cook–To
 ]
 
 
-@pytest.mark.parametrize("parts, channel, model, ceiling", CASES,
-                         ids=[c[0][1] for c in CASES])
+# ~15–18 s each (an 8-start fit of a 6–9-parameter composition): BrownVinyl's runs by
+# default, the other two with the slow tests
+@pytest.mark.parametrize("parts, channel, model, ceiling", [
+    c if c[0][1] == "BrownVinyl.bsdf" else pytest.param(*c, marks=pytest.mark.slow)
+    for c in CASES], ids=[c[0][1] for c in CASES])
 def test_a_composition_beats_cook_torrance(parts, channel, model, ceiling):
     m = brdffit.read_measurement(real_file(*parts))
     if channel is not None:

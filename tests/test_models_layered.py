@@ -69,7 +69,9 @@ def test_refracted_lobe_is_the_coat_formula():
 DRAWS = 2  # random parameter sets per model (each check evaluates ~10⁵ direction pairs)
 
 
-@pytest.mark.parametrize("name", ["car-paint", "coated-conductor", "coated-diffuse"])
+@pytest.mark.parametrize("name", ["car-paint", pytest.param("coated-conductor",
+                                                             marks=pytest.mark.slow),
+                                  pytest.param("coated-diffuse", marks=pytest.mark.slow)])
 def test_layered_models_are_reciprocal_and_conserve_energy(name):
     cls = bf.model_class(name)
     rng = np.random.default_rng(5)
