@@ -37,7 +37,15 @@ def _same(a, b, rtol=SAME):
     np.testing.assert_allclose(a.cost, b.cost, rtol=rtol)
 
 
-@pytest.mark.parametrize("loss", sorted(brdffit.LOSSES))
+# Every loss compiles its own batch program (~6 s each): the default suite takes the losses
+# of the defaults (chi2 with σ, log without), log-floor and one robust loss; the others run
+# with the slow tests.
+DEFAULT_SUITE_LOSSES = {"chi2", "log", "log-floor", "huber"}
+
+
+@pytest.mark.parametrize("loss", [
+    loss if loss in DEFAULT_SUITE_LOSSES else pytest.param(loss, marks=pytest.mark.slow)
+    for loss in sorted(brdffit.LOSSES)])
 def test_every_item_is_fitted_as_fit_fits_it(items, loss):
     batch = brdffit.fit_many(items, "cook-torrance", loss=loss)
     for m, r in zip(items, batch, strict=True):

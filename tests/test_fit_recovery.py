@@ -12,6 +12,7 @@ import pytest
 
 import brdffit
 from tests.helpers import (
+    CARD_MODELS,
     FIT_PAD_MONO,
     FIT_PAD_RGB,
     FIT_TRUTHS,
@@ -60,9 +61,15 @@ def assert_recovered(res: brdffit.FitResult, truth: dict, tol: float = RECOVERY_
         np.testing.assert_allclose(got, v, rtol=tol, err_msg=f"{res.model_name}.{k}")
 
 
+# The default suite recovers the card's families and the composed ones a renderer uses
+# (ggx, coated-ggx); every other registry model (each compiles its own program, 3–9 s)
+# and the layered ones (~40 s) are recovered with the slow tests.
+DEFAULT_SUITE_MODELS = set(CARD_MODELS) | {"ggx", "coated-ggx"}
+
+
 @pytest.mark.parametrize("name", [
-    pytest.param(n, marks=pytest.mark.slow) if n in LAYERED_MODELS else n
-    for n in brdffit.MODELS])
+    n if n in DEFAULT_SUITE_MODELS and n not in LAYERED_MODELS
+    else pytest.param(n, marks=pytest.mark.slow) for n in brdffit.MODELS])
 def test_noise_free_recovery_every_model(name):
     assert name in FIT_TRUTHS, f"add a truth for the new model '{name}' to FIT_TRUTHS"
     res = fit(simulated(name), name)

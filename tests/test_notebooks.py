@@ -32,6 +32,9 @@ NOTEBOOKS = ("01_brdf_basics.ipynb", "02_fit_residuals.ipynb", "03_real_measurem
 NOTEBOOK_BUDGET_S = 120.0  # the issue: each notebook runs in under two minutes on 2 cores
 # tighter budgets of single notebooks (alone, on 2 cores; a concurrent overrun only warns)
 NOTEBOOK_BUDGETS_S = {"05_experimental_design.ipynb": 40.0, "06_data_quality.ipynb": 40.0}
+# executed with the slow tests (they keep the suite under its 10 minutes; the other four run
+# concurrently in ~180 s); validity and imports of every notebook are checked by default
+SLOW_NOTEBOOKS = {"05_experimental_design.ipynb", "06_data_quality.ipynb"}
 # The budget is measured by benchmarks/notebook_time.py (each notebook alone); here the three
 # run concurrently on a machine of unknown speed, so only a hang-sized overrun fails and an
 # overrun of the budget is a warning (measured: 163 s for 03 concurrently on a 2-core VM
@@ -168,11 +171,14 @@ def _kernel_specs(folder) -> KernelSpecManager:
 
 
 @pytest.fixture(scope="module")
-def executed(tmp_path_factory):
-    """Run every notebook once (concurrently) and return name → (notebook, seconds, error)."""
+def executed(tmp_path_factory, request):
+    """Run every selected notebook once (concurrently) and return name → (notebook, seconds,
+    error); the notebooks of SLOW_NOTEBOOKS only when their test is selected (-m slow)."""
     ksm = _kernel_specs(tmp_path_factory.mktemp("kernels"))
     env = {**os.environ, "MPLBACKEND": "Agg"}
-    notebooks = {name: _read(name) for name in NOTEBOOKS if _runnable(name)}
+    wanted = {item.callspec.params["name"] for item in request.session.items
+              if getattr(item, "originalname", "") == "test_notebook_executes"}
+    notebooks = {name: _read(name) for name in NOTEBOOKS if _runnable(name) and name in wanted}
     for nb in notebooks.values():
         nb.cells.append(nbformat.v4.new_code_cell(PROBE))
 
@@ -190,7 +196,8 @@ def _probe(nb):
     raise AssertionError("the probe cell printed nothing")
 
 
-@pytest.mark.parametrize("name", NOTEBOOKS)
+@pytest.mark.parametrize("name", [
+    pytest.param(n, marks=pytest.mark.slow) if n in SLOW_NOTEBOOKS else n for n in NOTEBOOKS])
 def test_notebook_executes(name, executed):
     if not _runnable(name):
         pytest.skip(f"real data folder not found: {REAL_DATA}")
