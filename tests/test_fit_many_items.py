@@ -52,6 +52,7 @@ def test_every_item_is_fitted_as_fit_fits_it(items, loss):
         _same(r, brdffit.fit(m, "cook-torrance", loss=loss, starts=BATCH_STARTS))
 
 
+@pytest.mark.slow  # ~14 s (two more batch programs): kept out of the default suite's time
 def test_groups_of_different_size_keep_the_loss():
     # Two sizes (two groups): the second group was fitted with the default loss (chi2)
     m1 = brdffit.simulate(brdffit.make_model("cook-torrance", kd=0.3, ks=0.5, m=0.2, eta=1.5),

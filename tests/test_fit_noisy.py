@@ -23,7 +23,7 @@ NOISY = brdffit.Gonioreflectometer().only("shot-noise", "read-noise")
 # The default suite checks the card's families, a long-tailed lobe and a coat with two
 # exchangeable lobes (suite time); ``-m slow`` checks every registered model (the
 # non-microfacet lobes' own tests check a noisy recovery within 4σ each).
-NOISY_MODELS = CARD_MODELS + ("ggx", "coated-2ggx")
+NOISY_MODELS = CARD_MODELS + ("ggx",)  # coated-2ggx (~14 s) joins them with -m slow
 
 
 def noisy_batch(name: str, n_seeds: int) -> tuple[brdffit.Measurement, np.ndarray, np.ndarray]:

@@ -233,6 +233,7 @@ def test_compare_aic_and_bic_without_held_out(sessions):
         assert d["criterion"] == criterion and d["folds"] is None and "held_out" not in d
 
 
+@pytest.mark.slow  # ~16 s: kept out of the default suite's 10 minutes
 def test_overfitting_shows_and_loses(sessions):
     """The 8-parameter model nests ggx: it fits the training directions at least as well
     (better on most seeds), predicts the held-out incidence angles worse, and loses."""
