@@ -41,6 +41,9 @@ START_SUBSAMPLE_MIN = 1024
 # the best is refined on all data. bench: #start-rtol
 START_RTOL = 3e-2
 START_ATOL = 1e-8
+# Several starts on all data: each solved to this looser relative tolerance, then the best one
+# refined to RTOL (program._loose_starts_then_refine). bench: #all-data-start-rtol
+ALL_DATA_START_RTOL = 1e-2
 COST_TIE_RTOL = 1e-12  # starts whose costs differ by less (relative) reached the same optimum
 
 # --- batches (fit_many) ---------------------------------------------------------------------

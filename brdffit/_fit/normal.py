@@ -10,6 +10,7 @@ a stored fit program (the CLI with a warm cache) skip importing optimistix and l
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array
 
 from .._geometry import Geometry
@@ -93,16 +94,32 @@ def _lobe_slot_tangents(cfg: _Config, model: AbstractBRDF, g: Geometry, shape):
     return f, T
 
 
-def _normal_block(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv: Array,
-                  with_cost: bool = False):
-    """JᵀJ (P, P) and Jᵀr (P,) of one block of samples, J with respect to v where x = x(v)
-    elementwise with slope ``dxdv`` (u-space in the solver, x-space for the covariance);
-    with ``with_cost`` also rᵀr, the sum of the squared residuals as :func:`_residual` gives
-    them (0 where not fitted, non-finite values kept: a non-finite residual makes it
-    non-finite), from the same model evaluation.
+def _slot_scatter(cfg: _Config) -> tuple[np.ndarray, np.ndarray]:
+    """Where each entry of the per-channel Gram matrices lands in the dense JᵀJ and Jᵀr.
 
-    J is assembled from the slot tangents and the loss's elementwise slope ρ'(f):
-    J[(n,c), p] = ρ'(f_nc) · ∂f_nc/∂x_p · dx_p/dv_p, zero where a value is not fitted.
+    The residuals of channel c depend on the channel-c entries of the per-channel slots and
+    on the shared slots only, so JᵀJ is block-arrow shaped: one K×K Gram matrix G_c per
+    channel (K slots) holds every nonzero entry. G_c[k, l] goes to (row of slot k at
+    channel c, row of slot l at channel c), a shared slot's row being the same for every
+    channel; ``.at[].add`` sums the C contributions to the shared-shared entries. Static
+    (numpy) index maps: (C·K·K,) into the flat P×P matrix and (C·K,) into Jᵀr.
+    """
+    c, p = cfg.n_channels, cfg.n_free
+    rows = np.array([[s.start + (j if s.channelled else 0) for s in cfg.slots]
+                     for j in range(c)])  # (C, K): slot k's row at channel j
+    h = rows[:, :, None] * p + rows[:, None, :]
+    return h.reshape(-1), rows.reshape(-1)
+
+
+def _weighted_tangents(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv: Array):
+    """(J (K, N, C), r (N, C), r_fit (N, C)): the Jacobian of the residuals by slot,
+    J[k, n, c] = ρ'(f_nc) · ∂f_nc/∂x_(k,c) · dx_(k,c)/dv, where x_(k,c) is slot k's
+    parameter of channel c (its one parameter for a shared slot); 0 where a value is not
+    fitted or not finite. r: the residuals there (0 where J is); r_fit: the residuals as
+    :func:`_residual` gives them (0 where not fitted, non-finite values kept).
+
+    This is the whole N·C × P Jacobian: the column of slot k's channel-j parameter is J[k]
+    on channel j and 0 on the others (the block-arrow structure, :func:`_slot_scatter`).
     """
     loss = LOSSES[cfg.loss]
     f, T = _slot_tangents(cfg, _model_from_x(cfg, base, x), d.g, d.y.shape)
@@ -113,19 +130,38 @@ def _normal_block(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv: Ar
     w = jnp.where(ok, w, 0.0)
     r = jnp.where(ok, r, 0.0)
     c = cfg.n_channels
-    rows = []  # rows of Jᵀ, each (N, C)
-    for k, s in enumerate(cfg.slots):
-        t = w * T[k]
-        for j in range(s.size):
-            col = t if not s.channelled else jnp.where(jnp.arange(c) == j, t, 0.0)
-            rows.append(col * dxdv[s.start + j])
-    Jt = jnp.stack(rows).reshape(len(rows), -1)  # (P, N·C)
-    Jt = jnp.where(jnp.isfinite(Jt), Jt, 0.0)
-    # (N·C, P) row layout: Jrᵀ Jr runs faster than Jt Jtᵀ at MERL size
-    # (benchmarks/README.md, "Fit engine measurements")
-    Jr = Jt.T
-    out = Jr.T @ Jr, Jr.T @ r.reshape(-1)
-    return (*out, jnp.sum(r_fit * r_fit)) if with_cost else out
+    scale = jnp.stack([dxdv[s.start:s.start + s.size] if s.channelled
+                       else jnp.broadcast_to(dxdv[s.start], (c,)) for s in cfg.slots])
+    J = jnp.stack(T) * w[None] * scale[:, None, :]
+    return jnp.where(jnp.isfinite(J), J, 0.0), r, r_fit
+
+
+def _dense_normal(cfg: _Config, G: Array, g: Array) -> tuple[Array, Array]:
+    """The dense JᵀJ (P, P) and Jᵀr (P,) from the per-channel Gram matrices G (C, K, K)
+    and gradients g (C, K) (:func:`_slot_scatter`)."""
+    p = cfg.n_free
+    ih, ig = _slot_scatter(cfg)
+    jtj = jnp.zeros((p * p,), G.dtype).at[ih].add(G.reshape(-1)).reshape(p, p)
+    jtr = jnp.zeros((p,), g.dtype).at[ig].add(g.reshape(-1))
+    return jtj, jtr
+
+
+def _normal_block(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv: Array,
+                  with_cost: bool = False):
+    """The per-channel Gram matrices G (C, K, K) = Σ_n J[:, n, c] J[:, n, c]ᵀ and gradients
+    g (C, K) = Σ_n J[:, n, c] r_nc of one block of samples (:func:`_weighted_tangents`),
+    J with respect to v where x = x(v) elementwise with slope ``dxdv`` (u-space in the
+    solver, x-space for the covariance); with ``with_cost`` also rᵀr, the sum of the
+    squared residuals as :func:`_residual` gives them (0 where not fitted, non-finite
+    values kept: a non-finite residual makes it non-finite), from the same evaluation.
+
+    N·C·K² products rather than the dense N·C·P²: for a 31-channel Cook–Torrance fit
+    (K = 4 slots, P = 64 parameters) 256× fewer (benchmarks/README.md, "Spectral fits").
+    """
+    J, r, r_fit = _weighted_tangents(cfg, base, d, x, dxdv)
+    G = jnp.einsum("knc,lnc->ckl", J, J)
+    g = jnp.einsum("knc,nc->ck", J, r)
+    return (G, g, jnp.sum(r_fit * r_fit)) if with_cost else (G, g)
 
 
 def _normal_equations(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv: Array,
@@ -136,7 +172,8 @@ def _normal_equations(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv
     n = d.y.shape[0]
     nb = n // NORMAL_BLOCK
     if nb < 2:
-        return _normal_block(cfg, base, d, x, dxdv, with_cost)
+        acc = _normal_block(cfg, base, d, x, dxdv, with_cost)
+        return _dense_normal(cfg, *acc[:2]) + acc[2:]
     m = nb * NORMAL_BLOCK
 
     def add(acc, i):
@@ -146,15 +183,15 @@ def _normal_equations(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv
         out = _normal_block(cfg, base, db, x, dxdv, with_cost)
         return tuple(a + o for a, o in zip(acc, out, strict=True)), None
 
-    p = cfg.n_free
-    zero = (jnp.zeros((p, p), x.dtype), jnp.zeros((p,), x.dtype))
+    c, k = cfg.n_channels, len(cfg.slots)
+    zero = (jnp.zeros((c, k, k), x.dtype), jnp.zeros((c, k), x.dtype))
     zero += (jnp.zeros((), x.dtype),) if with_cost else ()
     acc, _ = jax.lax.scan(add, zero, jnp.arange(nb))
     if m < n:
         tail = _normal_block(cfg, base, jax.tree_util.tree_map(lambda a: a[m:], d), x, dxdv,
                              with_cost)
         acc = tuple(a + t for a, t in zip(acc, tail, strict=True))
-    return acc
+    return _dense_normal(cfg, *acc[:2]) + acc[2:]
 
 
 class _NormalEquations(eqx.Module):

@@ -10,6 +10,7 @@ from jaxtyping import Array
 from .._losses import LOSSES
 from .._models import AbstractBRDF
 from .defaults import (
+    ALL_DATA_START_RTOL,
     COST_TIE_RTOL,
     REUSE_MIN_SLOPE,
     START_ATOL,
@@ -79,6 +80,14 @@ def _solves_body(cfg: _Config, base: AbstractBRDF, d: _Data, u0, sub_rows=None,
     # by sampling noise far above RTOL, so they stop at the looser START_RTOL
     # (benchmarks/README.md, "Fit engine constants" #start-rtol).
     keep_jtj = cfg.solver == "lm" and cfg.n_free > 0  # the LM descent holds JᵀJ (reused below)
+    if one_stage and keep_jtj and u0.shape[0] > 1 and cfg.max_steps > 0:
+        u_f, res_f, steps_f, H_u, steps_start, steps_all = _loose_starts_then_refine(
+            cfg, base, d, u0)
+        ok_f = jnp.all(jnp.isfinite(u_f))
+        out = _finish(cfg, base, d, u_f, ok_f, H_u, res_f, steps_f, steps_start, steps_all,
+                      host_fallback=host_fallback)
+        # the refinement accepts only steps that lower the cost: nothing to check (inf)
+        return out | {"cost_start": jnp.array(jnp.inf, u_f.dtype)}
     cfg_s = cfg if one_stage else dataclasses.replace(
         cfg, rtol=max(cfg.rtol, START_RTOL), atol=max(cfg.atol, START_ATOL))
     out_s = jax.lax.map(lambda u: _solve(cfg_s, base, sub, u, with_jtj=one_stage and keep_jtj,
@@ -104,6 +113,48 @@ def _solves_body(cfg: _Config, base: AbstractBRDF, d: _Data, u0, sub_rows=None,
     out = _finish(cfg, base, d, u_f, ok_f, H_u, res_f, steps_f, steps_start,
                   jnp.sum(steps_s), host_fallback=host_fallback)
     return out | {"cost_start": cost_start}
+
+
+def _loose_starts_then_refine(cfg: _Config, base: AbstractBRDF, d: _Data, u0):
+    """Several LM starts on all data: each solved to the looser ALL_DATA_START_RTOL (its
+    basin and nearly its optimum), then the best of them refined to the config's
+    tolerances — (u, result code, steps, JᵀJ w.r.t. u of the refinement, the winning
+    start's steps, every solve's steps).
+
+    Solving every start to full tolerance spends most of its steps on the last digits of
+    optima that all but one start then discard (a 31-channel Cook–Torrance fit of a Cornell
+    paint: 221 steps against 78; benchmarks/README.md, "Spectral fits"). The S + 1 solves
+    run one after another through one traced solve (``lax.scan``, the tolerances and the
+    start being data of the step), so the program holds one copy of the model, as before.
+    The pick: the first start whose cost is lower than every earlier one's by more than
+    COST_TIE_RTOL (a NaN solve counts as infinitely costly and falls back to its start).
+    """
+    n = u0.shape[0]
+    loose = (jnp.asarray(max(cfg.rtol, ALL_DATA_START_RTOL), u0.dtype),
+             jnp.asarray(cfg.atol, u0.dtype))
+    tight = (jnp.asarray(cfg.rtol, u0.dtype), jnp.asarray(cfg.atol, u0.dtype))
+
+    def one(carry, i):
+        best_u, best_cost, best_i, best_steps, total = carry
+        refine = i == n
+        start = jnp.where(refine, best_u, u0[jnp.minimum(i, n - 1)])
+        tol = tuple(jnp.where(refine, t, lo) for t, lo in zip(tight, loose, strict=True))
+        u, res, steps, jtj, cost = _solve(cfg, base, d, start, with_jtj=True,
+                                          with_cost=True, tol=tol)
+        ok = jnp.all(jnp.isfinite(u))
+        u = jnp.where(ok, u, start)
+        cost = jnp.where(ok & jnp.isfinite(cost), cost, jnp.inf)
+        better = ~refine & ((i == 0) | (cost < best_cost - COST_TIE_RTOL * jnp.abs(best_cost)))
+        carry = (jnp.where(better, u, best_u), jnp.where(better, cost, best_cost),
+                 jnp.where(better, i, best_i), jnp.where(better, steps, best_steps),
+                 total + steps)
+        return carry, (u, res, steps, jtj)
+
+    carry0 = (u0[0], jnp.array(jnp.inf, u0.dtype), jnp.array(0), jnp.zeros((), jnp.int32),
+              jnp.zeros((), jnp.int32))
+    carry, outs = jax.lax.scan(one, carry0, jnp.arange(n + 1))
+    u_f, res_f, steps_f, H_u = (o[n] for o in outs)
+    return u_f, res_f, steps_f, H_u, carry[3], carry[4]
 
 
 def _start_points(cfg: _Config, base: AbstractBRDF, sub: _Data, grid_u, extra_u, columns,

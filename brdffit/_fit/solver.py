@@ -226,11 +226,13 @@ class _SolverOps(eqx.Module):
     def _stock_fn(self, u, d):
         return _solver_fn(self.cfg, self.base, d)(u), None
 
-    def step(self, u: Array, state, d: _Data):
-        """(u', state', stop, result code): one solver step and its termination test."""
+    def step(self, u: Array, state, d: _Data, tol=None):
+        """(u', state', stop, result code): one solver step and its termination test.
+        ``tol``: (rtol, atol) as arrays, for an LM solve whose tolerances are data of the
+        program (:func:`_solve`); None: the config's."""
         if self.cfg.solver == "lm":
-            u_new, state = _lm_step(_solver_fn(self.cfg, self.base, d), u, state,
-                                    self.cfg.rtol, self.cfg.atol)
+            rtol, atol = (self.cfg.rtol, self.cfg.atol) if tol is None else tol
+            u_new, state = _lm_step(_solver_fn(self.cfg, self.base, d), u, state, rtol, atol)
             term, code = state.terminate, state.result
         else:
             solver = _stock_solver(self.cfg)
@@ -251,11 +253,12 @@ class _SolverOps(eqx.Module):
 
 
 def _solve(cfg: _Config, base: AbstractBRDF, d: _Data, u0: Array, with_jtj: bool = False,
-           with_cost: bool = False):
+           with_cost: bool = False, tol=None):
     """One least-squares solve from ``u0`` (P,): (u, result code, steps), and with
     ``with_jtj`` (LM only) JᵀJ of the residuals w.r.t. u at the returned point, with
     ``with_cost`` then the cost ½‖r‖² there (LM: as the solver evaluated it; inf when it took
-    no step; stock solvers: evaluated at u).
+    no step; stock solvers: evaluated at u). ``tol`` (LM only): (rtol, atol) as traced
+    scalars instead of the config's, so that one traced solve serves loose and tight solves.
 
     The solver's ``init``/``step`` in one ``lax.while_loop``, without ``optx.least_squares``'s
     differentiable wrapper (implicit adjoint, closure conversion), of no use to a fit nothing
@@ -267,6 +270,7 @@ def _solve(cfg: _Config, base: AbstractBRDF, d: _Data, u0: Array, with_jtj: bool
         return out + ((jnp.array(jnp.inf, u0.dtype),) if with_cost else ())
     lm = cfg.solver == "lm"
     assert not with_jtj or lm
+    assert tol is None or lm
     ops = _SolverOps(cfg, base, d.y.size)
     state0 = ops.init(u0, d)
     code0 = jnp.where(jnp.all(jnp.isfinite(u0)), SUCCESSFUL, NONFINITE).astype(jnp.int32)
@@ -278,7 +282,7 @@ def _solve(cfg: _Config, base: AbstractBRDF, d: _Data, u0: Array, with_jtj: bool
 
     def body(c):
         u, steps, dyn, _, _ = c
-        u_n, state_n, term_n, res_n = ops.step(u, eqx.combine(dyn, static), d)
+        u_n, state_n, term_n, res_n = ops.step(u, eqx.combine(dyn, static), d, tol)
         return (u_n, steps + 1, eqx.partition(state_n, eqx.is_array)[0], term_n, res_n)
 
     c0 = (u0, jnp.zeros((), jnp.int32), dyn0, jnp.array(False), code0)
