@@ -196,6 +196,8 @@ _EXPORTS.update(dict.fromkeys(["exclude_grazing", "mask_outliers"], "_inspect.re
 _EXPORTS.update(dict.fromkeys(["with_offset"], "_models.offset"))
 # fitting
 _EXPORTS.update(dict.fromkeys(["compare", "fit", "fit_many"], "_fit"))
+_EXPORTS.update(dict.fromkeys(["fit_files", "fit_many_devices", "fit_many_distributed"],
+                              "_distributed"))
 _EXPORTS.update(dict.fromkeys(["ChannelStack", "ScaledBRDF"], "_models"))
 _EXPORTS.update(dict.fromkeys(["ScaleFactor"], "_scale"))
 _EXPORTS.update(dict.fromkeys(["LOSSES"], "_losses"))
@@ -267,6 +269,7 @@ if TYPE_CHECKING:  # static analysers and IDEs see the real imports
         read_plan,
         write_plan,
     )
+    from ._distributed import fit_files, fit_many_devices, fit_many_distributed
     from ._export import EXPORT_TARGETS, export
     from ._fit import compare, fit, fit_many
     from ._fresnel import (

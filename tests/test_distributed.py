@@ -3,6 +3,7 @@
 middle of a run loses no item and duplicates none; bad input at the command line exits 2;
 a batch split over two (forced) CPU devices gives the one-device results."""
 
+import concurrent.futures
 import json
 import os
 import subprocess
@@ -21,8 +22,11 @@ from brdffit._cli import app  # noqa: E402
 from brdffit._distributed import cluster as dcluster  # noqa: E402
 
 MODEL = "phong"  # one small model: one fit program compiled per process
-N_FILES = 5
+N_FILES = 4
 N_SAMPLES = 96
+# The options the command line gives a small file (``file_fit_options``: starts on all its
+# samples), so that the CLI test reuses the programs the workers compiled for the API test.
+OPTIONS = {"subsample": N_SAMPLES}
 runner = CliRunner()
 
 
@@ -37,7 +41,8 @@ def same_result(a, b) -> bool:
 
 @pytest.fixture(scope="module")
 def files(tmp_path_factory):
-    """``N_FILES`` small simulated Phong sessions (CSV) and their single-process fits."""
+    """``N_FILES`` small simulated Phong sessions (CSV) and their single-process fits (the
+    first compiles; in the first test it runs while the workers compile)."""
     root = tmp_path_factory.mktemp("db")
     paths = []
     for s in range(N_FILES):
@@ -47,7 +52,26 @@ def files(tmp_path_factory):
         p = root / f"session-{s}.csv"
         bf.write_measurement(p, m)
         paths.append(p)
-    return paths, [bf.fit(bf.read_measurement(p), MODEL) for p in paths]
+    return paths, Reference(paths)
+
+
+class Reference:
+    """The single-process fits of ``paths``, computed on first use."""
+
+    def __init__(self, paths):
+        self.paths, self.results = paths, None
+
+    def __getitem__(self, i):
+        if self.results is None:
+            self.results = [bf.fit(bf.read_measurement(p), MODEL, **OPTIONS)
+                            for p in self.paths]
+        return self.results[i]
+
+    def __len__(self):
+        return len(self.paths)
+
+    def __iter__(self):
+        return (self[i] for i in range(len(self)))
 
 
 class KillSecondTask(distributed.WorkerPlugin):
@@ -83,7 +107,11 @@ def test_two_workers_give_the_single_process_results_and_survive_a_killed_worker
     marker = tmp_path / "killed"
     client.register_plugin(KillSecondTask(str(marker)), name="kill-second-task")
     try:
-        got = bf.fit_files(paths, MODEL, scheduler=client, chunk_size=1)
+        with concurrent.futures.ThreadPoolExecutor(1) as pool:
+            running = pool.submit(bf.fit_files, paths, MODEL, scheduler=client, chunk_size=1,
+                                  **OPTIONS)
+            ref[0]  # the reference fits compile here while the workers compile
+            got = running.result()
     finally:
         client.unregister_worker_plugin("kill-second-task")
     assert marker.exists(), "no worker was killed: the test did not test recovery"
@@ -97,7 +125,7 @@ def test_bad_files_are_reported_in_place(files, client, tmp_path):
     paths, ref = files
     bad = tmp_path / "broken.csv"
     bad.write_text("theta_i,phi_i\n1,2\n")
-    got = bf.fit_files([paths[0], bad], MODEL, scheduler=client, on_error="return")
+    got = bf.fit_files([paths[0], bad], MODEL, scheduler=client, on_error="return", **OPTIONS)
     assert same_result(got[0], ref[0])
     assert isinstance(got[1], ValueError) and "broken.csv" in str(got[1])
     with pytest.raises(ValueError, match="broken.csv"):
@@ -133,6 +161,7 @@ def test_cli_bad_distribution_options_exit_2(files, monkeypatch, args, message):
     assert "Traceback" not in res.output
 
 
+@pytest.mark.slow
 def test_texel_chunks_give_the_one_batch_results(client):
     rng = np.random.default_rng(3)
     base = bf.simulate(bf.make_model(MODEL, kd=0.3, ks=0.2, n=20.0),

@@ -123,6 +123,14 @@ def fit_cmd(
     as_json: bool = typer.Option(False, "--json", help="print the JSON to stdout, not the table"),
     file_format: str | None = typer.Option(None, "--format", help=helptext.READ_FORMAT),
     force: bool = typer.Option(False, "--force", help=helptext.FORCE),
+    workers: int | None = typer.Option(
+        None, "--workers", metavar="N",
+        help="batch: fit the files in N worker processes (a local Dask cluster); 1: in this "
+             "process (default)"),
+    scheduler: str | None = typer.Option(
+        None, "--scheduler", metavar="ADDRESS",
+        help="batch: fit the files on the workers of the Dask scheduler at ADDRESS "
+             "(e.g. tcp://10.0.0.5:8786); the files must be readable there at their paths"),
 ) -> None:
     """Fit a reflectance model to a measurement file (or to every file of a folder or glob).
 
@@ -163,8 +171,10 @@ def fit_cmd(
         _fit_auto(paths[0], options, criterion, output, as_json, file_format, channels, force,
                   remedies)
         return
+    distributed = _distributed_options(workers, scheduler, batch)
     if batch:
-        _fit_batch(paths, cls.NAME, options, output, as_json, file_format, channels, force)
+        _fit_batch(paths, cls.NAME, options, output, as_json, file_format, channels, force,
+                   distributed)
         return
     out = check_output(output, force)
     measurement = select(read(paths[0], file_format), channels, str(paths[0]))
@@ -238,8 +248,43 @@ def _fit_auto(path, options, criterion, output, as_json, file_format, channels, 
         fail(f"the fit did not converge: {escape(result.message)}", EXIT_NOT_CONVERGED)
 
 
-def _fit_batch(paths, model, options, output, as_json, file_format, channels, force) -> None:
-    """Fit every file with a progress bar, then print a summary table."""
+def _distributed_options(workers: int | None, scheduler: str | None, batch: bool
+                         ) -> dict[str, Any] | None:
+    """``--workers``/``--scheduler`` → :func:`brdffit.fit_files`'s ``workers``/``scheduler``
+    (None: fit in this process); exit 2 on a bad value."""
+    if workers is not None and workers < 1:
+        fail(f"--workers must be at least 1, got {workers}")
+    if scheduler is not None and workers is not None:
+        fail("--workers sets the size of a local cluster; with --scheduler the cluster's own "
+             "workers fit the files (leave --workers out)")
+    if scheduler is None and (workers is None or workers == 1):
+        return None
+    if not batch:
+        fail("--workers and --scheduler distribute a batch (a folder or a glob); one file is "
+             "fitted in this process")
+    return {"workers": workers, "scheduler": scheduler}
+
+
+def _fit_distributed(paths, model, options, file_format, channels, distributed, advance):
+    """Every file's FitResult (or its ValueError/OSError) from Dask workers
+    (:func:`brdffit.fit_files`, each file with :func:`file_fit_options`); exit 2 when the
+    scheduler cannot be reached or Dask distributed is not installed."""
+    from .._distributed import fit_files
+    from .._distributed.cluster import LostWorkerError, SchedulerError
+
+    try:
+        return fit_files(paths, model, format=file_format, channels=split_list(channels),
+                         options_for=file_fit_options, on_error="return",
+                         compilation_cache=enable_compilation_cache(), progress=advance,
+                         **distributed, **options)
+    except (SchedulerError, LostWorkerError, ImportError, ValueError) as e:
+        fail(escape(str(e)))
+
+
+def _fit_batch(paths, model, options, output, as_json, file_format, channels, force,
+               distributed=None) -> None:
+    """Fit every file with a progress bar, then print a summary table; with ``distributed``
+    (``--workers N`` > 1 or ``--scheduler``) the files are fitted by Dask workers."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     out_dir = None
@@ -265,14 +310,25 @@ def _fit_batch(paths, model, options, output, as_json, file_format, channels, fo
                         transient=True, disable=not err_console.is_terminal)
     with progress:
         task = progress.add_task("fit", total=len(paths), name="")
-        for p in paths:
+        done = None
+        if distributed is not None:
+            progress.update(task, name=f"{len(paths)} files on Dask workers")
+            done = _fit_distributed(paths, model, options, file_format, channels, distributed,
+                                    lambda n: progress.update(task, completed=n))
+            progress.update(task, completed=0)
+        for k, p in enumerate(paths):
             progress.update(task, name=p.name)
             try:
-                m = read_measurement(p, format=file_format)
-                names = split_list(channels)
-                if names is not None:
-                    m = m.select_channels(names)
-                result = fit(m, model, **file_fit_options(m, options))
+                if done is not None:
+                    if isinstance(done[k], Exception):
+                        raise done[k]
+                    result = done[k]
+                else:
+                    m = read_measurement(p, format=file_format)
+                    names = split_list(channels)
+                    if names is not None:
+                        m = m.select_channels(names)
+                    result = fit(m, model, **file_fit_options(m, options))
                 data = result_json_dict(result, file=str(p))
                 if out_dir is not None:
                     write_text_atomic(out_dir / f"{p.stem}.{model}.json", json_text(data) + "\n",
