@@ -1,0 +1,49 @@
+"""Docstrings as Markdown: brdffit's docstrings are written for reading in the source (RST
+roles and literals, RST simple tables, ``Layout::`` literal blocks, Markdown tables in the
+model classes). :func:`to_markdown` turns the RST parts into their Markdown equivalents so
+that MkDocs renders every docstring without warnings and without editing it."""
+
+import importlib.util
+import pathlib
+import re
+
+_ROOT = pathlib.Path(__file__).resolve().parents[2]
+_spec = importlib.util.spec_from_file_location("_make_export_doc",
+                                               _ROOT / "docs" / "make_export_doc.py")
+_export_doc = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(_export_doc)
+
+# :func:`name`, :class:`~pkg.Name`, :data:`X` ... -> `name`
+_ROLE = re.compile(r":(?:py:)?(?:func|class|data|meth|mod|attr|obj|exc|const|ref|term):`~?([^`]+)`")
+# a paragraph that ends in "::" introduces a literal block in RST; Markdown needs ":" only
+_LITERAL_INTRO = re.compile(r"(\S)::$", re.M)
+_BARE_LITERAL = re.compile(r"^(\s*)::$", re.M)
+# code-like indexing in prose, ``models[c](wi, wo)``, would read as a Markdown link
+_INDEX_CALL = re.compile(r"(\w)\[([^\]\n]*)\]\(")
+_CODE_SPAN = re.compile(r"(`+)(?:.|\n)*?\1")
+
+
+def _escape_index_calls(text: str) -> str:
+    out = []
+    for line in text.split("\n"):
+        if line.startswith("    "):  # an indented code block: verbatim
+            out.append(line)
+            continue
+        pieces, last = [], 0
+        for m in _CODE_SPAN.finditer(line):
+            pieces.append(_INDEX_CALL.sub(r"\1\\[\2\\](", line[last:m.start()]))
+            pieces.append(m[0])
+            last = m.end()
+        pieces.append(_INDEX_CALL.sub(r"\1\\[\2\\](", line[last:]))
+        out.append("".join(pieces))
+    return "\n".join(out)
+
+
+def to_markdown(text: str) -> str:
+    """``text`` (a cleaned docstring) with RST roles as code spans, RST simple tables as
+    Markdown tables and ``::`` literal-block markers as ``:``."""
+    text = _ROLE.sub(lambda m: f"`{m[1]}`", text)
+    text = _export_doc.rst_tables_to_markdown(text)
+    text = _LITERAL_INTRO.sub(r"\1:", text)
+    text = _BARE_LITERAL.sub("", text)
+    return _escape_index_calls(text)
