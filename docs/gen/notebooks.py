@@ -31,6 +31,11 @@ CACHE_DIR = ROOT / "build" / "docs-notebooks"
 NOT_EXECUTED_BY_DEFAULT = ("03_real_measurements", "04_model_zoo")
 CELL_TIMEOUT_S = 600
 WORKERS = 2
+# the shared real files (as the tests read them): a mirror folder beside the repository
+REAL_DATA = ROOT.parent / "shared" / "data" / "real"
+NEEDS_REAL_DATA = ("03_", "04_", "06_")
+# no network at build time: a file missing from the mirror fails at once, never downloads
+NO_DOWNLOAD_URL = "http://127.0.0.1:9"  # the discard port: connection refused
 
 
 def _source_key(path: pathlib.Path) -> str:
@@ -41,15 +46,26 @@ def _source_key(path: pathlib.Path) -> str:
     return h.hexdigest()[:16]
 
 
+def _mirror() -> str | None:
+    given = os.environ.get("BRDFFIT_DATA_DIR")
+    if given:
+        return given
+    return str(REAL_DATA) if REAL_DATA.is_dir() else None
+
+
 def selected(names: list[str]) -> set[str]:
     choice = os.environ.get("DOCS_NOTEBOOKS", "default").strip()
     if choice == "all":
-        return set(names)
-    if choice == "none":
-        return set()
-    if choice == "default":
-        return {n for n in names if n not in NOT_EXECUTED_BY_DEFAULT}
-    return {n.strip() for n in choice.split(",") if n.strip()}
+        chosen = set(names)
+    elif choice == "none":
+        chosen = set()
+    elif choice == "default":
+        chosen = {n for n in names if n not in NOT_EXECUTED_BY_DEFAULT}
+    else:
+        chosen = {n.strip() for n in choice.split(",") if n.strip()}
+    if _mirror() is None:  # without the real files these notebooks stop at their first cell
+        chosen = {n for n in chosen if not n.startswith(NEEDS_REAL_DATA)}
+    return chosen
 
 
 def execute_one(src: pathlib.Path, out: pathlib.Path) -> None:
@@ -69,11 +85,16 @@ def execute_one(src: pathlib.Path, out: pathlib.Path) -> None:
 
 def _unexecuted(src: pathlib.Path) -> bytes:
     nb = json.loads(src.read_text(encoding="utf-8"))
+    if src.stem.startswith(NEEDS_REAL_DATA) and _mirror() is None:
+        why = ("the shared real measured files were not found when the site was built "
+               "(set BRDFFIT_DATA_DIR to their folder)")
+    else:
+        why = ("it runs longer than the documentation build's budget allows; "
+               "`make docs DOCS_NOTEBOOKS=all` executes it too")
     note = {"cell_type": "markdown", "metadata": {}, "source": [
-        "!!! note \"Shown without outputs\"\n",
-        f"    This notebook is not executed by the default `make docs` (it runs longer than "
-        f"the documentation build's budget allows). Run it yourself (`jupyter lab "
-        f"notebooks/{src.name}`), or build the site with `make docs DOCS_NOTEBOOKS=all`.\n"]}
+        f"> **Shown without outputs.** This notebook was not executed for this build: {why}. "
+        f"Run it yourself "
+        f"(`jupyter lab notebooks/{src.name}`).\n"]}
     cells = nb["cells"]
     at = 1 if cells and cells[0]["cell_type"] == "markdown" else 0
     nb["cells"] = cells[:at] + [note] + cells[at:]
@@ -94,7 +115,8 @@ def tutorials() -> dict[str, bytes]:
         if not out.exists():
             todo.append((p, out))
     if todo:
-        env = dict(os.environ, MPLBACKEND="Agg")
+        env = dict(os.environ, MPLBACKEND="Agg", BRDFFIT_DATA_URL=NO_DOWNLOAD_URL,
+                   BRDFFIT_DATA_DIR=_mirror() or "")
         t0 = time.perf_counter()
 
         def run_one(item):

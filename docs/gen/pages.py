@@ -284,10 +284,8 @@ def _cli_doc_paragraph(doc: str, start: str) -> str:
 
 
 def _option_row(p, fill) -> str:
-    import click
-
     names = ", ".join(f"`{o}`" for o in [*p.opts, *p.secondary_opts])
-    if isinstance(p, click.Argument):
+    if p.param_type_name == "argument":
         names = f"`{p.name.upper()}`" + (" …" if p.nargs == -1 else "")
     kind = "flag" if getattr(p, "is_flag", False) else p.type.name.lower()
     if getattr(p, "multiple", False):
@@ -336,7 +334,7 @@ def cli_page() -> str:
                 f"{title} {usage}", "```", ""]
         help_text = fill(cmd.help) or ""
         out += [inspect.cleandoc(help_text).replace("\b\n", ""), ""]
-        if isinstance(cmd, click.Group):
+        if hasattr(cmd, "list_commands"):  # a group (typer's own click classes: duck-typed)
             for name in cmd.list_commands(ctx):
                 out += walk(cmd.get_command(ctx, name), [*path, name])
             return out
