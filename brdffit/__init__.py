@@ -196,6 +196,7 @@ _EXPORTS.update(dict.fromkeys(["exclude_grazing", "mask_outliers"], "_inspect.re
 _EXPORTS.update(dict.fromkeys(["with_offset"], "_models.offset"))
 # fitting
 _EXPORTS.update(dict.fromkeys(["compare", "fit", "fit_many"], "_fit"))
+_EXPORTS.update(dict.fromkeys(["TexelFit", "fit_texels", "read_texel_fit"], "_fit.texels"))
 _EXPORTS.update(dict.fromkeys(["fit_files", "fit_many_devices", "fit_many_distributed"],
                               "_distributed"))
 _EXPORTS.update(dict.fromkeys(["ChannelStack", "ScaledBRDF"], "_models"))

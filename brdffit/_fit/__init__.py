@@ -50,6 +50,7 @@ _NAMES = {
     "Problem": "preparation", "prepare": "preparation", "solve": "seam",
     "AUTO_MODELS": "selection", "CRITERIA": "selection", "cross_validate": "selection",
     "make_folds": "selection",
+    "TexelFit": "texels", "fit_texels": "texels", "read_texel_fit": "texels",
 }
 __all__ = sorted(_NAMES)
 

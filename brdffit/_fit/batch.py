@@ -16,6 +16,7 @@ from .._measurement import Measurement
 from .._models import AbstractBRDF, suggest
 from .._result import FitResult
 from .._xla import filter_jit
+from .batch_starts import _batch_starts
 from .defaults import (
     BATCH_STARTS,
     CHUNK_SIZE,
@@ -33,7 +34,6 @@ from .results import _results_from
 from .scale import free_scale_for, rescaled, signal_level, with_free_scale
 from .solver import _solve_pool
 from .start import (
-    _exact_quadratic,
     _grid_columns,
     _grid_features,
     _subsample_rows,
@@ -47,15 +47,17 @@ def _pooled(cfg: _Config, lanes: int) -> bool:
     return lanes > 0 and cfg.n_sub >= cfg.n_total and cfg.n_free > 0
 
 
-@filter_jit
-def _program_many(cfg: _Config, base, shared, batched, grid_u, extra_u, chunk: int,
-                  lanes: int = 0):
-    """The same program over a batch.
+def _many_body(cfg: _Config, base, shared, batched, grid_u, extra_u, chunk: int,
+               lanes: int = 0):
+    """The same program over a batch (traced by :func:`_program_many`, and by
+    :func:`~brdffit.fit_texels`'s program, which keeps only the per-item numbers).
 
     One-stage problems (starts on all samples) with free parameters and ``lanes`` > 0:
-    every item's starts, then all items' solves in one pool of ``lanes`` vectorised lanes
-    (:func:`_solve_pool`), then every item's best start and final quantities. Otherwise
-    ``lax.map`` over chunks of ``chunk`` vectorised fits of :func:`_program_body`.
+    every item's starts (for a shared geometry a block of items at a time,
+    :func:`.batch_starts._batch_starts`), then all items' solves in one pool of ``lanes``
+    vectorised lanes (:func:`_solve_pool`), then every item's best start and final
+    quantities. Otherwise ``lax.map`` over chunks of ``chunk`` vectorised fits of
+    :func:`_program_body`.
     """
     columns = None
     if cfg.shared_geometry and cfg.n_grid_starts and cfg.n_sub >= cfg.n_total:
@@ -77,12 +79,16 @@ def _program_many(cfg: _Config, base, shared, batched, grid_u, extra_u, chunk: i
         return jax.lax.map(one, batched, batch_size=None if chunk <= 1 else chunk)
 
     b = batched["y"].shape[0]
-    # Shared geometry and a loss the grid's linear problem matches: its normal equations by
-    # matrix products over the items, not a pass over the samples per grid point
-    # (benchmarks/README.md, "Fit engine measurements").
-    feats = _grid_features(columns) if columns is not None and _exact_quadratic(cfg) else None
-    u0 = jax.lax.map(lambda item: _start_points(cfg, base, item_data(item), grid_u, extra_u,
-                                                columns, feats), batched, batch_size=lanes)
+    if columns is not None:
+        # Shared geometry: the grid's normal equations by matrix products over a block of
+        # items, its costs with the samples on the last axis (benchmarks/README.md, "Fit
+        # engine measurements" and "Texel batches").
+        u0 = _batch_starts(cfg, shared["g"], shared["cos_i"], batched, grid_u, extra_u,
+                           _grid_features(columns), lanes)
+    else:
+        u0 = jax.lax.map(lambda item: _start_points(cfg, base, item_data(item), grid_u,
+                                                    extra_u, columns), batched,
+                         batch_size=lanes)
     n_st, p = u0.shape[1:]
     pool = _Data(shared["g"] if cfg.shared_geometry else batched["g"], batched["y"],
                  batched["sigma"], shared["cos_i"] if cfg.shared_geometry else batched["cos_i"],
@@ -121,6 +127,9 @@ def _program_many(cfg: _Config, base, shared, batched, grid_u, extra_u, chunk: i
     sols = (u.reshape(b, n_st, p), res.reshape(b, n_st), steps.reshape(b, n_st),
             jtj.reshape(b, n_st, p, p))
     return _map_chunks(finish_chunk, (batched, u0) + sols, lanes)
+
+
+_program_many = filter_jit(_many_body)
 
 
 def _map_chunks(fn, xs, size: int):
