@@ -240,3 +240,13 @@ def test_howto_example_runs_slow(name, tmp_path, monkeypatch):
 def test_every_howto_has_an_example():
     for name in HOWTOS:
         assert _python_blocks((DOCS / "howto" / name).read_text(encoding="utf-8")), name
+
+
+def test_readme_links_to_the_site_pages():
+    text = (REPO / "README.md").read_text(encoding="utf-8")
+    section = text[text.index("## Documentation"):]
+    section = section[:section.index("\n## ", 1)]
+    links = re.findall(r"\]\(([^)#]+)\)", section)
+    assert len(links) >= 8
+    for link in links:
+        assert (REPO / link).exists(), link
