@@ -2,9 +2,10 @@
 time so that the site shows their outputs.
 
 Each notebook runs in a fresh kernel of this interpreter, from notebooks/ (its relative paths
-to data/synthetic and the shared real files), ``MPLBACKEND=Agg``, two at a time (the
-machine's cores). An executed copy is kept in ``build/docs-notebooks/`` under a key of the
-notebook's bytes and the sources of brdffit, so a rebuild with nothing changed reuses it.
+to data/synthetic and the shared real files), with matplotlib's inline backend (so that the
+figures become outputs), two at a time (the machine's cores). An executed copy is kept in
+``build/docs-notebooks/`` under a key of the notebook's bytes and the sources of brdffit, so
+a rebuild with nothing changed reuses it.
 
 ``DOCS_NOTEBOOKS`` chooses what runs: ``default`` (the default: every notebook except those
 in :data:`NOT_EXECUTED_BY_DEFAULT`), ``all``, ``none``, or a comma-separated list of file
@@ -38,8 +39,14 @@ NEEDS_REAL_DATA = ("03_", "04_", "06_")
 NO_DOWNLOAD_URL = "http://127.0.0.1:9"  # the discard port: connection refused
 
 
+# what the key also depends on: this module's way of executing (bump to discard old copies)
+EXECUTION = "inline-figures-1"
+MPL_INLINE = "module://matplotlib_inline.backend_inline"
+
+
 def _source_key(path: pathlib.Path) -> str:
-    h = hashlib.sha256(path.read_bytes())
+    h = hashlib.sha256(EXECUTION.encode())
+    h.update(path.read_bytes())
     for src in sorted((ROOT / "brdffit").rglob("*.py")):
         h.update(src.relative_to(ROOT).as_posix().encode())
         h.update(src.read_bytes())
@@ -74,7 +81,6 @@ def execute_one(src: pathlib.Path, out: pathlib.Path) -> None:
     from nbclient import NotebookClient
 
     nb = nbformat.read(src, as_version=4)
-    os.environ.setdefault("MPLBACKEND", "Agg")
     client = NotebookClient(nb, timeout=CELL_TIMEOUT_S, kernel_name="python3",
                             resources={"metadata": {"path": str(NOTEBOOK_DIR)}})
     client.execute()
@@ -115,7 +121,7 @@ def tutorials() -> dict[str, bytes]:
         if not out.exists():
             todo.append((p, out))
     if todo:
-        env = dict(os.environ, MPLBACKEND="Agg", BRDFFIT_DATA_URL=NO_DOWNLOAD_URL,
+        env = dict(os.environ, MPLBACKEND=MPL_INLINE, BRDFFIT_DATA_URL=NO_DOWNLOAD_URL,
                    BRDFFIT_DATA_DIR=_mirror() or "")
         t0 = time.perf_counter()
 
@@ -132,6 +138,10 @@ def tutorials() -> dict[str, bytes]:
             list(pool.map(run_one, todo))
         print(f"docs: {len(todo)} notebooks executed in {time.perf_counter() - t0:.0f} s",
               file=sys.stderr)
+    for p, out in outs.items():  # keep one executed copy per notebook
+        for old in CACHE_DIR.glob(f"{pathlib.Path(p).stem}-*.ipynb"):
+            if old != out:
+                old.unlink()
     result = {}
     for p in paths:
         result[p.name] = outs[p.name].read_bytes() if p.name in outs else _unexecuted(p)

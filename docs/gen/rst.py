@@ -39,10 +39,43 @@ def _escape_index_calls(text: str) -> str:
     return "\n".join(out)
 
 
+_SECTION = re.compile(r"^(Arguments|Args|Attributes|Parameters|Fields|Keys|Raises):\s*$")
+_ITEM = re.compile(r"^( +)([\w*][\w*, .\[\]()-]*?): (.*)$")
+
+
+def _sections_as_lists(text: str) -> str:
+    """``Arguments:`` blocks (an indented ``name: text`` per item, continuation lines
+    indented further) as a bold title and a Markdown list, one item per name."""
+    lines, out, i = text.split("\n"), [], 0
+    while i < len(lines):
+        m = _SECTION.match(lines[i])
+        first = _ITEM.match(lines[i + 1]) if m and i + 1 < len(lines) else None
+        if not first:
+            out.append(lines[i])
+            i += 1
+            continue
+        indent = len(first[1])
+        out += ["", f"**{m[1]}**", ""]
+        i += 1
+        while i < len(lines):
+            line = lines[i]
+            item = _ITEM.match(line)
+            if item and len(item[1]) == indent:
+                out.append(f"- `{item[2]}`: {item[3]}")
+            elif line.startswith(" " * (indent + 1)) and out[-1].startswith("- "):
+                out[-1] += " " + line.strip()
+            else:
+                break
+            i += 1
+        out.append("")
+    return "\n".join(out)
+
+
 def to_markdown(text: str) -> str:
     """``text`` (a cleaned docstring) with RST roles as code spans, RST simple tables as
     Markdown tables and ``::`` literal-block markers as ``:``."""
     text = _ROLE.sub(lambda m: f"`{m[1]}`", text)
+    text = _sections_as_lists(text)
     text = _export_doc.rst_tables_to_markdown(text)
     text = _LITERAL_INTRO.sub(r"\1:", text)
     text = _BARE_LITERAL.sub("", text)
