@@ -28,8 +28,9 @@ How the work is laid out:
 
 Every result is keyed by its input index: a chunk whose worker died runs again elsewhere and
 its results replace nothing, so every item comes back exactly once, in input order, as the
-:class:`brdffit.FitResult` the single-process run gives (parameters, statistics and
-residuals; ``wall_time_s`` is the worker's).
+:class:`brdffit.FitResult` the single-process run gives: for files bit for bit (parameters,
+statistics and residuals; ``wall_time_s`` is the worker's), for texels to round-off (an
+item may be solved in another vectorised lane of its chunk than of the whole batch).
 """
 
 from .devices import fit_many_devices

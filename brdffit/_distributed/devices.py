@@ -9,7 +9,8 @@ the next waiting item of the whole batch — a gather across the item axis that 
 partitioned program would turn into traffic between the devices every step — and because
 sharded solves inside one process have been reported to fail or hang with lineax/optimistix
 on CPU (lineax issue 185). Split parts keep each device's program the one-device program,
-so each item's result is the one-device result (tested on a CPU forced to two devices with
+so each item's result is the one-device result, to the last bit of a vectorised lane (see
+:func:`fit_many_distributed`; tested on a CPU forced to two devices with
 ``XLA_FLAGS=--xla_force_host_platform_device_count=2``). For devices on several hosts, or
 one process per device, use :func:`fit_many_distributed` with one Dask worker per device.
 """
@@ -56,7 +57,7 @@ def fit_many_devices(
     own thread. Parts have equal sizes (the last padded by repeating its last item, whose
     extra results are dropped), so each device compiles one program. ``options`` are
     fit_many's. Returns one :class:`brdffit.FitResult` per item, in order, as one
-    ``fit_many`` over the whole batch on one device gives them.
+    ``fit_many`` over the whole batch on one device gives them (to round-off).
     """
     import jax
 

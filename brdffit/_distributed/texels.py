@@ -64,8 +64,10 @@ def fit_many_distributed(
 
     The geometry is sent to every worker once. Every chunk has the same size (the last is
     padded by repeating its last item, whose extra results are dropped), so each worker
-    compiles one program and reuses it. An item's result does not depend on the chunk it
-    is fitted in: the results are those of one ``fit_many`` over the whole batch.
+    compiles one program and reuses it. The results are those of one ``fit_many`` over the
+    whole batch to round-off: in a chunk an item may be solved in another vectorised lane,
+    whose arithmetic can differ in the last bit (measured: at most 4e-16 relative, in one
+    texel of 64).
 
     ``workers``, ``scheduler``, ``retries``, ``compilation_cache`` and ``progress`` are
     those of :func:`fit_files`; ``threads`` is fit_many's own ``workers`` (threads solving
