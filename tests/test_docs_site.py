@@ -116,14 +116,10 @@ _FENCE = re.compile(r"^```.*?^```", re.S | re.M)
 
 
 def _slug(heading: str) -> str:
-    """Python-Markdown's toc slug (the default slugify)."""
-    import unicodedata
+    """Python-Markdown's toc slug (the default slugify), an attribute list removed."""
+    from docs.gen.rst import slugify
 
-    text = re.sub(r"\{.*?\}\s*$", "", heading).strip()
-    text = re.sub(r"`([^`]*)`", r"\1", text)
-    text = unicodedata.normalize("NFKD", text).encode("ascii", "ignore").decode("ascii")
-    text = re.sub(r"[^\w\s-]", "", text).strip().lower()
-    return re.sub(r"[-\s]+", "-", text)
+    return slugify(re.sub(r"\{.*?\}\s*$", "", heading))
 
 
 def _anchors(text: str) -> set[str]:

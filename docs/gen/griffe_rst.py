@@ -14,4 +14,5 @@ from docs.gen.rst import to_markdown  # noqa: E402
 class RstToMarkdown(griffe.Extension):
     def on_object(self, *, obj, **kwargs) -> None:
         if obj.docstring is not None:
-            obj.docstring.value = to_markdown(obj.docstring.value)
+            # the API pages are reference/api/*.md
+            obj.docstring.value = to_markdown(obj.docstring.value, physics="../../physics.md")

@@ -166,7 +166,7 @@ def model_page(name: str) -> str:
     from brdffit._models.registry import COMBINATIONS, MODELS
 
     cls = MODELS[name]
-    doc = to_markdown(inspect.cleandoc(cls.__doc__ or "(no docstring)"))
+    doc = to_markdown(inspect.cleandoc(cls.__doc__ or "(no docstring)"), physics="../physics.md")
     spec = COMBINATIONS.get(name)
     example = ", ".join(f"{p.name}={p.default:g}" for p in cls.PARAMS)
     lines = [f"# {name}", ""]
@@ -214,7 +214,7 @@ def model_index() -> str:
         for n in names:
             cls = MODELS[n]
             first = (cls.__doc__ or "").strip().split("\n")[0]
-            first = to_markdown(first).replace("|", "\\|")
+            first = to_markdown(first, physics="../physics.md").replace("|", "\\|")
             if len(first) > 140:
                 first = first[:137] + "…"
             params = ", ".join(p.name for p in cls.PARAMS)
@@ -405,7 +405,8 @@ def formats_page() -> str:
     for name, info in FORMATS.items():
         mod = info.read.__module__
         path = ROOT / (mod.replace(".", "/") + ".py")
-        doc = to_markdown(inspect.cleandoc(__import__(mod, fromlist=["_"]).__doc__ or ""))
+        doc = to_markdown(inspect.cleandoc(__import__(mod, fromlist=["_"]).__doc__ or ""),
+                          physics="../physics.md")
         doc = re.sub(r"^(#+) ", r"#\1## ", doc, flags=re.M)  # keep its headings below ours
         lines += [f"## {name}: {info.description}", "",
                   f"Suffixes: {', '.join(f'`{s}`' for s in info.suffixes) or '(by content)'}; "
