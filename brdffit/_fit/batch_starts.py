@@ -29,6 +29,10 @@ from .defaults import GRID_RIDGE
 from .problem import _Config, _Data
 from .start import _amp_hi, _amp_lo, _exact_quadratic, _grid_weights
 
+# Grid points costed again in float64, beyond the starts taken, after the float32 ranking
+# of a select-free loss's grid (_block_grid)
+RECHECK = 3
+
 
 def _cholesky_solve(a: list, b: list) -> list:
     """x with a x = b, ``a`` a symmetric positive definite matrix given as lists of equally
@@ -133,24 +137,47 @@ def _block_grid(cfg: _Config, g, cos_i: Array, items: dict, grid_u: Array, feats
         tt = (jnp.sum(Wy * y, axis=(1, 2))[:, None] - 2.0 * jnp.einsum("lcn,gcn->lg", Wy, f0)
               + jnp.einsum("lcn,gcn->lg", W, feats["f0f0"]))
         return u, half_obj + 0.5 * tt
-    # Otherwise the loss itself at every grid point's start, samples on the last axis.
-    f = f0[None]
-    for j in range(B0.shape[2]):
-        f = f + x[..., j, None] * B0[None, :, :, j, :]  # (l, G, C, N)
+    # Otherwise the loss itself at the grid points' starts, samples on the last axis.
     sw = lambda a: jnp.swapaxes(a, 1, 2)[:, None]  # (l, N, C) → (l, 1, C, N)  # noqa: E731
-    args = (f, y[:, None], sw(items["sigma"]), cos_i[None, None, None, :], sw(items["weight"]))
+    data = (y[:, None], sw(items["sigma"]), cos_i[None, None, None, :], sw(items["weight"]))
+    keep = sw(items["mask"])
     fast = _SELECT_FREE.get(cfg.loss)
-    if fast is not None:
-        r = fast(*args) * sw(items["mask"]).astype(f.dtype)
-    else:
-        r = jnp.where(sw(items["mask"]), loss.residual(*args), 0.0)
-    return u, 0.5 * jnp.sum(r * r, axis=(2, 3))
+    if fast is None:  # every point, in float64
+        return u, _grid_cost(lambda f, *a: jnp.where(keep, loss.residual(f, *a), 0.0),
+                             f0[None], B0[None], x, data)
+    # A select-free loss: every point ranked in float32 (half the bytes, ln twice as fast),
+    # then the best few costed again in float64, lowest index first among them, so that the
+    # pick is float64's lowest cost unless more than RECHECK points tie with the best
+    # within float32 rounding.
+    k = min(grid_u.shape[0], cfg.n_grid_starts + RECHECK)
+    lo32 = lambda a: a.astype(jnp.float32)  # noqa: E731
+    ranked = _grid_cost(lambda f, *a: fast(f, *a) * lo32(keep), lo32(f0)[None], lo32(B0)[None],
+                        lo32(x), tuple(lo32(a) for a in data))
+    ranked = jnp.where(jnp.isfinite(ranked), ranked, jnp.inf)
+    cand = jnp.sort(jnp.argsort(ranked, axis=1)[:, :k], axis=1)  # (l, k) grid indices
+    pick = lambda a: jnp.take_along_axis(a, cand.reshape(cand.shape + (1,) * (a.ndim - 2)),  # noqa: E731
+                                         axis=1)
+    cost = _grid_cost(lambda f, *a: fast(f, *a) * keep.astype(f.dtype), f0[cand],
+                      B0[cand], pick(x), data)
+    return pick(u), cost
+
+
+def _grid_cost(residual, f0: Array, B0: Array, x: Array, data: tuple) -> Array:
+    """½ Σ r² at every start (l, K): f = f0 + Σ_j x_j B_j (l, K, C, N) from the columns
+    ``f0`` (·, K, C, N), ``B0`` (·, K, C, A, N) and the starts' amplitudes ``x``
+    (l, K, C, A); ``residual(f, y, σ, cos θi, w)`` with the ``data`` broadcast to f."""
+    f = f0
+    for j in range(B0.shape[3]):
+        f = f + x[..., j, None] * B0[:, :, :, j, :]
+    r = residual(f, *data)
+    return 0.5 * jnp.sum(r * r, axis=(2, 3))
 
 
 def _log_max(x: Array) -> Array:
     """ln max(x, LOG_FLOOR): the log losses' guarded ln x (``_losses._safe_log``) for every
-    x that is not NaN, without a select."""
-    return jnp.log(jnp.maximum(x, LOG_FLOOR))
+    x that is not NaN, without a select (in float32, whose smallest normal is above
+    LOG_FLOOR, at that)."""
+    return jnp.log(jnp.maximum(x, max(LOG_FLOOR, float(jnp.finfo(x.dtype).tiny))))
 
 
 # The grid's cost of these losses, written without selects: XLA's CPU loops vectorise ln

@@ -437,11 +437,12 @@ def fit_texels(geometry, values, model: str | AbstractBRDF = "cook-torrance", *,
             x[idx], se[idx], cost[idx] = out["x"], out["se"], out["cost"]
             steps[idx], code[idx], finite[idx] = out["steps"], out["result"], out["finite"]
 
-    if parts:
-        run_into(parts[0])  # compiles the program once, before any thread calls it
-        if len(parts) > 1:
-            with ThreadPoolExecutor(max_workers=min(workers, len(parts) - 1)) as ex:
-                list(ex.map(run_into, parts[1:]))
+    if len(parts) == 1 or workers == 1:
+        for idx in parts:
+            run_into(idx)
+    elif parts:  # concurrent first calls compile the program once (jax's compile cache)
+        with ThreadPoolExecutor(max_workers=min(workers, len(parts))) as ex:
+            list(ex.map(run_into, parts))
     perm = lobe_permutations(cfg, np.nan_to_num(x))
     if perm is not None:  # identical lobes listed narrowest first, as fit_many lists them
         rows_i = np.arange(b)[:, None]
