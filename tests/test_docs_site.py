@@ -12,8 +12,8 @@ can drift between builds, without MkDocs installed:
 * every ``brdffit …`` command line on the pages names a command and options the CLI has;
 * the how-to pages' Python examples run (each page's blocks in order, in one namespace, in
   a temporary folder that sees the repository's ``data/``); those of the cluster page (a
-  local Dask cluster) and the export page (a refit-free but compiled fit) run with the slow
-  tests.
+  local Dask cluster), the export page (a compiled GGX fit) and the getting-started page (a
+  Cook–Torrance fit of a hemispherical session) run with the slow tests.
 """
 
 import os
@@ -209,15 +209,15 @@ def _python_blocks(text: str) -> list[str]:
 HOWTOS = sorted(p.name for p in (DOCS / "howto").glob("*.md"))
 
 
-def _run_howto(name: str, tmp_path, monkeypatch) -> None:
-    blocks = _python_blocks((DOCS / "howto" / name).read_text(encoding="utf-8"))
+def _run_howto(name: str, tmp_path, monkeypatch, folder: str = "howto") -> None:
+    blocks = _python_blocks((DOCS / folder / name).read_text(encoding="utf-8"))
     assert blocks, f"{name} has no Python example"
     (tmp_path / "data").symlink_to(REPO / "data")
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("MPLBACKEND", "Agg")
     namespace: dict = {"__name__": f"howto_{name}"}
     for block in blocks:
-        exec(compile(block, f"docs/howto/{name}", "exec"), namespace)  # noqa: S102
+        exec(compile(block, f"docs/{folder}/{name}", "exec"), namespace)  # noqa: S102
 
 
 @pytest.mark.parametrize("name", [n for n in HOWTOS if n not in HOWTO_SLOW])
@@ -231,6 +231,11 @@ def test_howto_example_runs_slow(name, tmp_path, monkeypatch):
     if name == "cluster.md":
         pytest.importorskip("distributed")
     _run_howto(name, tmp_path, monkeypatch)
+
+
+@pytest.mark.slow
+def test_getting_started_example_runs(tmp_path, monkeypatch):
+    _run_howto("getting-started.md", tmp_path, monkeypatch, folder=".")
 
 
 def test_every_howto_has_an_example():
