@@ -17,7 +17,7 @@ from .defaults import (
     SUBSAMPLE,
 )
 from .errors import check_error_options, estimate
-from .preparation import prepare
+from .preparation import bucket_rows, prepare
 from .results import _combine_channels, _result_from, _single_facts
 from .scale import free_scale_for, rescaled, signal_level, with_free_scale
 from .selection import check_criterion, cross_validate, make_folds, rank
@@ -69,7 +69,9 @@ def fit(
       subsample: up to this many values, the starts are found on all of them; larger data
         find them on a strided subsample of N/8 values, at least 1 024 and at most this.
       pad_to: pad the measurement with masked rows to this many samples, so that files of
-        different sizes share one compiled program (results are unchanged).
+        different sizes share one compiled program (results are unchanged). Default: the
+        size bucket, the next power of two of at least 256 samples up to 131 072
+        (larger data: their own size); 0: no padding.
       scale: ``"free"``: the values are a signal in arbitrary units, s · f_r, with an
         unknown overall scale s per channel, profiled out of the amplitudes and reported
         with its error as ``result.scale``; ``"known"``: the values are f_r in 1/sr;
@@ -118,6 +120,8 @@ def fit(
         res = _combine_channels(results, measurement.channels)
         res.wall_time_s = time.perf_counter() - t0
         return res
+    if pad_to is None:  # the size bucket: one compiled program for every size in it
+        pad_to = bucket_rows(measurement.n_samples)
     s0 = signal_level(measurement) if free_scale else None  # the fit runs on signal / s0
     seen = rescaled(measurement, s0) if free_scale else measurement
     prob = prepare(

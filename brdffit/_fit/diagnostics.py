@@ -15,12 +15,12 @@ are built only for the fits it holds for (most fits have none), so a batch of 10
 no warning costs no Python loop over its items.
 """
 
+import hashlib
 import math
 import statistics
 
 import numpy as np
 
-from .._inspect.remedies import reciprocity_note
 from .defaults import (
     CORRELATION_MAX,
     CORRELATION_PAIRS_NAMED,
@@ -35,6 +35,7 @@ from .defaults import (
     RESIDUAL_SCATTER,
     RESIDUAL_SPAN_MIN_DEG,
 )
+from .lru import LRU
 
 
 def strong_correlations(corr: np.ndarray, labels: list[str]) -> list[list[str]]:
@@ -344,6 +345,10 @@ def residual_bins(valid: np.ndarray, angles: dict[str, np.ndarray]) -> _Bins:
     return _Bins(np.asarray(valid, bool), [angles[k] for k in angles])
 
 
+_DATA_NOTES = LRU(16)  # data digest → its reciprocity note (data_reciprocity)
+_MISSING = object()
+
+
 def data_reciprocity(flagged: list[list[str]], directions, y: np.ndarray, mask: np.ndarray,
                      channels: tuple[str, ...]) -> list[list[str]]:
     """For a single fit (``flagged`` of length 1) whose systematic-residual check found
@@ -355,11 +360,25 @@ def data_reciprocity(flagged: list[list[str]], directions, y: np.ndarray, mask: 
         return out
     wi, wo = (np.asarray(a) for a in directions)
     n = min(len(wi), y.shape[0])  # the data before padding
-    try:
-        note = reciprocity_note(wi[:n], wo[:n], np.asarray(y)[:n], np.asarray(mask)[:n],
-                                channels)
-    except (ValueError, np.linalg.LinAlgError):  # a statistic the data cannot give: no note
-        note = None
+    args = (np.ascontiguousarray(wi[:n]), np.ascontiguousarray(wo[:n]),
+            np.ascontiguousarray(np.asarray(y)[:n]), np.ascontiguousarray(np.asarray(mask)[:n]))
+    # A property of the data alone: computed once per distinct data (a comparison of many
+    # models, or repeated fits of one file, pay it once; benchmarks/README.md, "Spectral fits")
+    h = hashlib.blake2b(digest_size=16)
+    for a in args:
+        h.update(str((a.shape, a.dtype)).encode())
+        h.update(a.data)
+    key = (h.digest(), tuple(channels))
+    note = _DATA_NOTES.get(key, _MISSING)
+    if note is _MISSING:
+        try:
+            # imported here: the inspection package (scipy's KD-tree) is needed only now
+            from .._inspect.remedies import reciprocity_note
+
+            note = reciprocity_note(*args, channels)
+        except (ValueError, np.linalg.LinAlgError):  # a statistic the data cannot give
+            note = None
+        _DATA_NOTES.put(key, note)
     if note is not None:
         out[0].append(note)
     return out

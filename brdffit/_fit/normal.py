@@ -17,7 +17,8 @@ from .._geometry import Geometry
 from .._losses import LOSSES
 from .._models import AbstractBRDF
 from .._models.base import AbstractLobeBRDF, above_horizon
-from .defaults import NORMAL_BLOCK
+from .defaults import NORMAL_BLOCK, NORMAL_BLOCK_MIN, NORMAL_BLOCK_SPLIT
+from .linalg import UNROLL_MAX
 from .problem import _Config, _Data, _model_from_x, _set, _u_to_x, _values_at
 
 
@@ -111,6 +112,20 @@ def _slot_scatter(cfg: _Config) -> tuple[np.ndarray, np.ndarray]:
     return h.reshape(-1), rows.reshape(-1)
 
 
+def _block_layout(cfg: _Config) -> tuple[np.ndarray, np.ndarray] | None:
+    """(rows of each channel's per-channel parameters (C, A), rows of the shared ones (S,))
+    of a multi-channel problem whose normal equations are worth solving block by block
+    (:func:`.linalg.block_arrow_solve`): more than UNROLL_MAX parameters (smaller systems
+    are unrolled whole), more than one channel; None otherwise."""
+    c = cfg.n_channels
+    amp = [s for s in cfg.slots if s.channelled]
+    if c < 2 or not amp or cfg.n_free <= UNROLL_MAX:
+        return None
+    rows = np.array([[s.start + j for s in amp] for j in range(c)])
+    shared = np.array([s.start for s in cfg.slots if not s.channelled], dtype=int)
+    return rows, shared
+
+
 def _weighted_tangents(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv: Array):
     """(J (K, N, C), r (N, C), r_fit (N, C)): the Jacobian of the residuals by slot,
     J[k, n, c] = ρ'(f_nc) · ∂f_nc/∂x_(k,c) · dx_(k,c)/dv, where x_(k,c) is slot k's
@@ -164,29 +179,48 @@ def _normal_block(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv: Ar
     return (G, g, jnp.sum(r_fit * r_fit)) if with_cost else (G, g)
 
 
+def _block_rows(n: int) -> int:
+    """Rows per block of the streamed normal equations for ``n`` rows: n/16 rounded down to
+    a power of two, within [NORMAL_BLOCK_MIN, NORMAL_BLOCK] (n itself when that leaves one
+    block). Blocks this small let a size bucket's padding rows be skipped
+    (:func:`_normal_equations`); blocks of NORMAL_BLOCK bound the memory at MERL size."""
+    if n < 2 * NORMAL_BLOCK_MIN:
+        return n
+    b = 1 << max(0, (n // NORMAL_BLOCK_SPLIT).bit_length() - 1)
+    return min(NORMAL_BLOCK, max(NORMAL_BLOCK_MIN, b))
+
+
 def _normal_equations(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv: Array,
                       with_cost: bool = False):
-    """JᵀJ and Jᵀr over all samples (and rᵀr, see :func:`_normal_block`). Large data:
-    blocks of NORMAL_BLOCK rows summed in a scan (plus one block for the remainder), so
-    the N×P Jacobian is never stored."""
+    """JᵀJ and Jᵀr over all samples (and rᵀr, see :func:`_normal_block`), summed over blocks
+    of :func:`_block_rows` rows in a loop (plus one block for the remainder), so the N×P
+    Jacobian is never stored.
+
+    The loop stops after the last block holding a fitted value: the rows that pad a
+    measurement to its size bucket (:func:`.preparation.bucket_rows`, masked and at the end)
+    cost one partial block at most, so that one compiled program serves every size of the
+    bucket at the speed of its own size."""
     n = d.y.shape[0]
-    nb = n // NORMAL_BLOCK
+    rows = _block_rows(n)
+    nb = n // rows
     if nb < 2:
         acc = _normal_block(cfg, base, d, x, dxdv, with_cost)
         return _dense_normal(cfg, *acc[:2]) + acc[2:]
-    m = nb * NORMAL_BLOCK
+    m = nb * rows
 
-    def add(acc, i):
+    def add(i, acc):
         # each block sliced inside the loop (slicing all blocks up front copies the data)
         db = jax.tree_util.tree_map(
-            lambda a: jax.lax.dynamic_slice_in_dim(a, i * NORMAL_BLOCK, NORMAL_BLOCK), d)
+            lambda a: jax.lax.dynamic_slice_in_dim(a, i * rows, rows), d)
         out = _normal_block(cfg, base, db, x, dxdv, with_cost)
-        return tuple(a + o for a, o in zip(acc, out, strict=True)), None
+        return tuple(a + o for a, o in zip(acc, out, strict=True))
 
     c, k = cfg.n_channels, len(cfg.slots)
     zero = (jnp.zeros((c, k, k), x.dtype), jnp.zeros((c, k), x.dtype))
     zero += (jnp.zeros((), x.dtype),) if with_cost else ()
-    acc, _ = jax.lax.scan(add, zero, jnp.arange(nb))
+    fitted = jnp.any(d.mask[:m], axis=1)
+    last = jnp.max(jnp.where(fitted, jnp.arange(m), -1))  # the last fitted row (−1: none)
+    acc = jax.lax.fori_loop(0, last // rows + 1, add, zero)
     if m < n:
         tail = _normal_block(cfg, base, jax.tree_util.tree_map(lambda a: a[m:], d), x, dxdv,
                              with_cost)

@@ -18,6 +18,8 @@ from .._result import FitResult
 from .defaults import (
     ATOL,
     BASE_MODELS_KEPT,
+    BUCKET_MAX,
+    BUCKET_MIN,
     DEFER_GEOMETRY_N,
     MAX_STEPS,
     N_STARTS,
@@ -144,6 +146,17 @@ def _param_dict(cls: type, values, what: str) -> dict[str, Any]:
         raise ValueError(f"{what} must be a dict of parameter values or a model instance")
     check_names(cls, values, what)
     return dict(values)
+
+
+def bucket_rows(n: int) -> int:
+    """The size bucket of a measurement of ``n`` samples: the next power of two of at least
+    BUCKET_MIN, for n up to BUCKET_MAX (larger data keep their size). A fit pads its data
+    with masked rows to the bucket, so that one compiled program serves every size in it;
+    the padding costs at most one block of the normal equations per step
+    (:func:`.normal._normal_equations`) and changes no result."""
+    if n > BUCKET_MAX:
+        return n
+    return max(BUCKET_MIN, 1 << max(0, n - 1).bit_length())
 
 
 def _pad(m: Measurement, n: int) -> Measurement:

@@ -35,17 +35,18 @@ from .statistics import _h_direct, _lobe_sample_count, _with_statistics
 
 
 def _program_body(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u, extra_u, columns=None,
-                  sub_rows=None, host_fallback: bool = False):
+                  sub_rows=None, host_fallback: bool = False, loose_starts: bool = False):
     """Starts → batch of solves on the subsample → refinement on all data → final Jacobian
     (:func:`_starts_body`, then :func:`_solves_body`).
 
     ``columns``: the start grid's model columns (:func:`_grid_columns`), when a batch
     sharing one geometry has computed them once for all items (no subsampling then).
     ``sub_rows``: the start-finding subsample's rows (:func:`_subsample_rows`), required
-    when ``cfg.n_sub < cfg.n_total``. ``host_fallback``: see :func:`_finish`.
+    when ``cfg.n_sub < cfg.n_total``. ``host_fallback``: see :func:`_finish`;
+    ``loose_starts``: see :func:`_solves_body`.
     """
     u0 = _starts_body(cfg, base, d, grid_u, extra_u, sub_rows, columns)
-    return _solves_body(cfg, base, d, u0, sub_rows, host_fallback)
+    return _solves_body(cfg, base, d, u0, sub_rows, host_fallback, loose_starts)
 
 
 def _start_data(cfg: _Config, d: _Data, sub_rows) -> _Data:
@@ -63,11 +64,13 @@ def _starts_body(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u, extra_u, su
 
 
 def _solves_body(cfg: _Config, base: AbstractBRDF, d: _Data, u0, sub_rows=None,
-                 host_fallback: bool = False) -> dict:
+                 host_fallback: bool = False, loose_starts: bool = False) -> dict:
     """The program's second part: the solves from the starts ``u0`` (on the subsample),
     the best one refined on all data, the outputs (:func:`_finish`) and "cost_start", the
     winning start's cost as its solve found it when the starts ran on all data (inf
-    otherwise)."""
+    otherwise). ``loose_starts`` (a single fit's programs): several LM starts on all data
+    are solved loosely and the best refined (:func:`_loose_starts_then_refine`); a batch
+    solves each to full tolerance, as its pool of lanes does."""
 
 
     one_stage = cfg.n_sub >= cfg.n_total
@@ -80,7 +83,7 @@ def _solves_body(cfg: _Config, base: AbstractBRDF, d: _Data, u0, sub_rows=None,
     # by sampling noise far above RTOL, so they stop at the looser START_RTOL
     # (benchmarks/README.md, "Fit engine constants" #start-rtol).
     keep_jtj = cfg.solver == "lm" and cfg.n_free > 0  # the LM descent holds JᵀJ (reused below)
-    if one_stage and keep_jtj and u0.shape[0] > 1 and cfg.max_steps > 0:
+    if loose_starts and one_stage and keep_jtj and u0.shape[0] > 1 and cfg.max_steps > 0:
         u_f, res_f, steps_f, H_u, steps_start, steps_all = _loose_starts_then_refine(
             cfg, base, d, u0)
         ok_f = jnp.all(jnp.isfinite(u_f))

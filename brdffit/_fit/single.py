@@ -29,13 +29,13 @@ def _single_starts(cfg: _Config, base, d: _Data, grid_u, extra_u, wi, wo, sub_ro
 def _single_solves(cfg: _Config, base, d: _Data, u0, wi, wo, sub_rows):
     """A single fit's second program: its solves and outputs (:func:`_solves_body`)."""
     return _solves_body(cfg, base, _with_geometry(d, wi, wo), u0, sub_rows,
-                        host_fallback=True)
+                        host_fallback=True, loose_starts=True)
 
 
 def _single_whole(cfg: _Config, base, d: _Data, grid_u, extra_u, wi, wo, sub_rows):
     """A single fit as one program: its starts, then its solves (:func:`_program_body`)."""
     return _program_body(cfg, base, _with_geometry(d, wi, wo), grid_u, extra_u,
-                         sub_rows=sub_rows, host_fallback=True)
+                         sub_rows=sub_rows, host_fallback=True, loose_starts=True)
 
 
 class _SinglePrograms:

@@ -19,6 +19,7 @@ passes the same test on u (MINPACK's x-tolerance, applied before the step is tak
 (:data:`RESULT_MESSAGES`) by public comparisons.
 """
 
+import functools
 from typing import NamedTuple
 
 import equinox as eqx
@@ -38,8 +39,8 @@ from .defaults import (
     TRUST_LOW_CONSTANT,
     TRUST_LOW_CUTOFF,
 )
-from .linalg import spd_solve
-from .normal import _NormalEquations
+from .linalg import block_arrow_solve, spd_solve
+from .normal import _block_layout, _NormalEquations
 from .problem import _Config, _cost, _Data, _model_from_u, _residual
 
 # --- result codes (brdffit's own: carried out of compiled programs as int32) -----------------
@@ -108,22 +109,36 @@ def _lm_init(u: Array) -> _LMState:
         result=jnp.array(SUCCESSFUL, jnp.int32), steps_since_acceptance=jnp.array(0))
 
 
-def _lm_damped_step(step_size: Array, jtj: Array, jtr: Array) -> tuple[Array, Array]:
-    """δ = −(JᵀJ + (λ + ridge) s I)⁻¹ Jᵀr with λ = 1/step_size, and its result code."""
+def _lm_damped_step(step_size: Array, jtj: Array, jtr: Array, solve=spd_solve
+                    ) -> tuple[Array, Array]:
+    """δ = −(JᵀJ + (λ + ridge) s I)⁻¹ Jᵀr with λ = 1/step_size, and its result code
+    (``solve``: the SPD solve, :func:`_spd_solver`)."""
     tiny = jnp.finfo(step_size.dtype).eps
     pred = step_size > tiny
     p = jtr.shape[0]
     scale = _mean_curvature(jtj)
     lm = jnp.where(pred, scale / jnp.where(pred, step_size, 1.0), jnp.finfo(step_size.dtype).max)
     A = jtj + (lm + NORMAL_RIDGE * scale + tiny * tiny) * jnp.eye(p)
-    delta = spd_solve(A, jtr)  # NaN where A is not positive definite
+    delta = solve(A, jtr)  # NaN where A is not positive definite
     ok = jnp.all(jnp.isfinite(delta))
     return -jnp.where(ok, delta, 0.0), jnp.where(ok, SUCCESSFUL, SINGULAR).astype(jnp.int32)
 
 
-def _lm_step(fn, u: Array, s: _LMState, rtol: float, atol: float) -> tuple[Array, _LMState]:
+def _spd_solver(cfg: _Config):
+    """The SPD solve of a problem's damped normal equations: the block-arrow elimination
+    (:func:`.linalg.block_arrow_solve`) for a multi-channel fit with per-channel amplitudes
+    too large for the unrolled Cholesky, :func:`.linalg.spd_solve` otherwise."""
+    layout = _block_layout(cfg)
+    if layout is None:
+        return spd_solve
+    return functools.partial(block_arrow_solve, *layout)
+
+
+def _lm_step(fn, u: Array, s: _LMState, rtol: float, atol: float, solve=spd_solve
+             ) -> tuple[Array, _LMState]:
     """One LM step from the accepted point ``u``: evaluate the trial point, accept or reject
-    it by the trust-region ratio, test termination, propose the next trial point.
+    it by the trust-region ratio, test termination, propose the next trial point
+    (``solve``: the SPD solve of the normal equations, :func:`_spd_solver`).
 
     ``fn(u) -> (‖r‖ as a (1,) vector, (JᵀJ, Jᵀr))``, all from one model evaluation.
     """
@@ -152,11 +167,11 @@ def _lm_step(fn, u: Array, s: _LMState, rtol: float, atol: float) -> tuple[Array
     jtj = jnp.where(accept, jtj_e, s.jtj)
     jtr = jnp.where(accept, jtr_e, s.jtr)
     terminate = accept & cauchy
-    delta, result = _lm_damped_step(step_size, jtj, jtr)
+    delta, result = _lm_damped_step(step_size, jtj, jtr, solve)
     # Gauss–Newton test at a freshly accepted point: the undamped step −(JᵀJ)⁻¹Jᵀr would move u
     # less than the tolerance (NaN when JᵀJ is not positive definite: no stop).
     ridge = NORMAL_RIDGE * _mean_curvature(jtj) * jnp.eye(jtr.shape[0])
-    gn = spd_solve(jtj + ridge, jtr)
+    gn = solve(jtj + ridge, jtr)
     small = _max_norm(jnp.abs(gn) / (atol + rtol * jnp.abs(u_new))) < 1
     terminate = terminate | (accept & small)
     state = _LMState(
@@ -232,7 +247,8 @@ class _SolverOps(eqx.Module):
         program (:func:`_solve`); None: the config's."""
         if self.cfg.solver == "lm":
             rtol, atol = (self.cfg.rtol, self.cfg.atol) if tol is None else tol
-            u_new, state = _lm_step(_solver_fn(self.cfg, self.base, d), u, state, rtol, atol)
+            u_new, state = _lm_step(_solver_fn(self.cfg, self.base, d), u, state, rtol, atol,
+                                    _spd_solver(self.cfg))
             term, code = state.terminate, state.result
         else:
             solver = _stock_solver(self.cfg)

@@ -29,8 +29,6 @@ f_partner (a pure offset) with its robust standard error.
 """
 
 import numpy as np
-from scipy import stats
-from scipy.spatial import cKDTree
 
 from .local import MAD_TO_SIGMA
 
@@ -66,10 +64,13 @@ def swap_pairs(wi, wo, values, mask):
 
     Returns a list over channels of dicts with ``rows`` (n,), ``f`` (n,) sample values,
     ``partner`` (n,) partner values, ``exact`` (n,) bool and ``theta`` (n,) θi in degrees."""
+    from scipy.spatial import cKDTree  # imported when needed (the fit's data check)
+
     ti, to, dphi = configuration(wi, wo)
     feat = _features(ti, to, dphi)
     swap = _features(to, ti, dphi)
     out = []
+    queries: dict[bytes, tuple] = {}  # the neighbour search, once per distinct set of rows
     for c in range(values.shape[1]):
         ok = mask[:, c] & (values[:, c] > 0) & np.isfinite(values[:, c])
         rows = np.flatnonzero(ok)
@@ -77,9 +78,11 @@ def swap_pairs(wi, wo, values, mask):
         if len(rows) < 2 or len(src) == 0:
             out.append(None)
             continue
-        tree = cKDTree(feat[rows])
-        d, j = tree.query(swap[src], k=min(8, len(rows)))
-        d, j = np.atleast_2d(d), np.atleast_2d(j)
+        key = rows.tobytes()
+        if key not in queries:  # channels sharing their valid rows share the geometry
+            d, j = cKDTree(feat[rows]).query(swap[src], k=min(8, len(rows)))
+            queries[key] = np.atleast_2d(d), np.atleast_2d(j)
+        d, j = queries[key]
         exact = d[:, 0] <= MATCH_DEG
         z = np.log(values[rows[j], c])
         near = d <= INTERP_DEG
@@ -209,6 +212,8 @@ def reciprocity_stats(wi, wo, values, mask, channels) -> dict:
         f_all, p_all = np.concatenate(f_all), np.concatenate(p_all)
         lr = np.log(f_all / p_all)
         factor = float(np.exp(np.median(lr)))
+        from scipy import stats  # imported when needed (a second to import)
+
         test = stats.spearmanr(lr, np.log(p_all)) if len(lr) > 3 else None
         rho_s = float(test.statistic) if test is not None else 0.0
         p_s = float(test.pvalue) if test is not None else 1.0
