@@ -221,3 +221,21 @@ def test_cli_embedded_cluster(files, tmp_path):
     for p, r in zip(paths, ref, strict=True):
         data = json.loads((out / f"{p.stem}.{MODEL}.json").read_text())
         assert data["params"] == r.params
+
+
+def test_bad_arguments_fail_before_any_cluster_starts(files):
+    paths = files[0]
+    for kwargs, message in [({"workers": 0}, "workers must be a whole number ≥ 1"),
+                            ({"workers": 2, "scheduler": "tcp://127.0.0.1:1"},
+                             "leave workers out"),
+                            ({"retries": -1}, "retries must be"),
+                            ({"on_error": "ignore"}, "on_error must be"),
+                            ({"subsampel": 10}, "unknown fit option 'subsampel'")]:
+        with pytest.raises(ValueError, match=message):
+            bf.fit_files(paths, MODEL, **kwargs)
+    with pytest.raises(ValueError, match="unknown model"):
+        bf.fit_files(paths, "no-such-model")
+    assert bf.fit_files([], MODEL) == []
+    assert dcluster.chunks(list(range(10)), 2, None) == [[0, 1], [2, 3], [4, 5], [6, 7],
+                                                         [8, 9]]
+    assert dcluster.chunks(list(range(5)), 1, 4) == [[0, 1, 2, 3], [4]]
