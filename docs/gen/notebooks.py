@@ -97,10 +97,13 @@ def _unexecuted(src: pathlib.Path) -> bytes:
     else:
         why = ("it runs longer than the documentation build's budget allows; "
                "`make docs DOCS_NOTEBOOKS=all` executes it too")
-    note = {"cell_type": "markdown", "metadata": {}, "source": [
+    note = {"cell_type": "markdown", "id": "brdffit-docs-not-executed", "metadata": {},
+            "source": [
         f"> **Shown without outputs.** This notebook was not executed for this build: {why}. "
         f"Run it yourself "
         f"(`jupyter lab notebooks/{src.name}`).\n"]}
+    if nb.get("nbformat_minor", 0) < 5:  # cell ids arrived with nbformat 4.5
+        note.pop("id")
     cells = nb["cells"]
     at = 1 if cells and cells[0]["cell_type"] == "markdown" else 0
     nb["cells"] = cells[:at] + [note] + cells[at:]
