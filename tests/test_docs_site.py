@@ -251,3 +251,14 @@ def test_readme_links_to_the_site_pages():
     assert len(links) >= 8
     for link in links:
         assert (REPO / link).exists(), link
+
+
+def test_site_builds_strict_and_offline():
+    """`make docs` fails on any warning, and the pages load nothing from the network."""
+    config = (REPO / "mkdocs.yml").read_text(encoding="utf-8")
+    assert re.search(r"^strict: true", config, flags=re.M)
+    assert "--strict" in (REPO / "Makefile").read_text(encoding="utf-8")
+    assert "font: false" in config  # Material would load Google's web fonts
+    scripts = re.findall(r"^extra_javascript:\n((?:  - .*\n)+)", config, flags=re.M)
+    assert scripts and "http" not in scripts[0]
+    assert "make docs" in (REPO / ".ci" / "run").read_text(encoding="utf-8")
