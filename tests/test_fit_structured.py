@@ -105,3 +105,27 @@ def test_padding_rows_skipped_by_the_block_loop(spectral):
     a, b = p0.normal_equations(u), p1.normal_equations(u)
     for x, y in zip(a, b, strict=True):
         np.testing.assert_allclose(x, y, rtol=TIGHT, atol=0)
+
+
+def test_robust_sums_by_slot_equal_the_dense_jacobian(spectral):
+    """The sandwich and cluster estimators' sums (A, meat, S_g, A_g), formed per channel over
+    the slots, equal those of the dense N·C × P Jacobian."""
+    from brdffit._fit.errors import _robust_sums
+
+    prob = prepare(spectral, "cook-torrance", loss="log")
+    u = _u_near_truth(prob)
+    x = jnp.concatenate([s.param.to_physical(u[s.start:s.start + s.size])
+                         for s in prob.cfg.slots])
+    n = spectral.n_samples
+    labels = np.arange(n) % 5
+    out = _robust_sums(prob.cfg, prob.base, prob.data, prob.wi, prob.wo, x,
+                       jnp.asarray(labels), 8, True)
+    J = np.asarray(jax.jacfwd(prob.residuals_at_x)(x)).reshape(n, C, -1)  # (N, C, P)
+    r = np.asarray(prob.residuals_at_x(x)).reshape(n, C)
+    sv = J * r[..., None]
+    ref = {"A": np.einsum("ncp,ncq->pq", J, J), "meat": np.einsum("ncp,ncq->pq", sv, sv),
+           "S": np.stack([sv[labels == g].sum(axis=(0, 1)) for g in range(8)]),
+           "Ag": np.stack([np.einsum("ncp,ncq->pq", J[labels == g], J[labels == g])
+                           for g in range(8)])}
+    for k, v in ref.items():
+        np.testing.assert_allclose(out[k], v, rtol=0, atol=TIGHT * np.max(np.abs(v)), err_msg=k)

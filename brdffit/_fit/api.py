@@ -120,7 +120,8 @@ def fit(
         res = _combine_channels(results, measurement.channels)
         res.wall_time_s = time.perf_counter() - t0
         return res
-    if pad_to is None:  # the size bucket: one compiled program for every size in it
+    if pad_to is None and isinstance(measurement, Measurement):  # the size bucket: one
+        # compiled program for every size in it
         pad_to = bucket_rows(measurement.n_samples)
     s0 = signal_level(measurement) if free_scale else None  # the fit runs on signal / s0
     seen = rescaled(measurement, s0) if free_scale else measurement

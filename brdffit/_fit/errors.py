@@ -39,7 +39,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._losses import LOSSES
 from .._measurement import Measurement
 from .._models import suggest
 from .._result import FitResult
@@ -58,9 +57,9 @@ from .defaults import (
 )
 from .diagnostics import _wilson_hilferty
 from .fields import _with_geometry
-from .normal import _slot_tangents
+from .normal import _dense_normal, _slot_scatter, _weighted_tangents
 from .preparation import Problem, sample_weights
-from .problem import _Config, _Data, _model_from_x
+from .problem import _Config, _Data
 
 RESAMPLED = ("jackknife", "bootstrap")
 SYSTEMATIC = "systematic residuals"  # how diagnostics' residual-structure warnings begin
@@ -137,42 +136,34 @@ def cluster_labels(measurement: Measurement, opts: ErrorOptions, fitted: np.ndar
 
 
 # --- the Jacobian at the optimum ------------------------------------------------------------
-def _jacobian(cfg: _Config, base, d: _Data, wi, wo, x):
-    """(J = ∂r/∂x (N, C, P), r (N, C)) of the loss's residuals at physical ``x``, 0 where a
-    value is not fitted: assembled as :func:`~.normal._normal_block` assembles JᵀJ, from
-    the slot tangents (closed form for lobe models) and the loss's elementwise slope."""
-    d = _with_geometry(d, wi, wo)
-    loss = LOSSES[cfg.loss]
-    f, T = _slot_tangents(cfg, _model_from_x(cfg, base, x), d.g, d.y.shape)
-    r, w = jax.jvp(lambda f: loss.residual(f, d.y, d.sigma, d.cos_i[:, None], d.weight),
-                   (f,), (jnp.ones_like(f),))
-    ok = d.mask & jnp.isfinite(r)
-    w, r = jnp.where(ok, w, 0.0), jnp.where(ok, r, 0.0)
-    c = cfg.n_channels
-    cols = []
-    for k, s in enumerate(cfg.slots):
-        t = w * T[k]
-        for j in range(s.size):
-            cols.append(t if not s.channelled else jnp.where(jnp.arange(c) == j, t, 0.0))
-    J = jnp.stack(cols, axis=-1)
-    return jnp.where(jnp.isfinite(J), J, 0.0), r
-
-
 def _robust_sums(cfg: _Config, base, d: _Data, wi, wo, x, labels, n_segments: int,
                  per_cluster: bool) -> dict:
     """What the robust covariances need, as P × P (or G × P) sums, computed by XLA next to
     J (large host matrix products would leave numpy's BLAS to run them): A = JᵀJ, the HC
-    meat Σᵢ sᵢsᵢᵀ, the cluster scores S_g and, with ``per_cluster``, A_g = J_gᵀJ_g, over
-    ``n_segments`` segments (labels −1, samples without a fitted value, are dropped)."""
-    J, r = _jacobian(cfg, base, d, wi, wo, x)
-    p = J.shape[-1]
-    Jf = J.reshape(-1, p)
-    sv = Jf * r.reshape(-1, 1)  # each value's score
+    meat Σᵢ sᵢsᵢᵀ (sᵢ = Jᵢ rᵢ, value i's score), the cluster scores S_g and, with
+    ``per_cluster``, A_g = J_gᵀJ_g, over ``n_segments`` segments (labels −1, samples
+    without a fitted value, are dropped).
+
+    J by slot (:func:`~.normal._weighted_tangents`, closed form for lobe models): every sum
+    is formed per channel over the K slots and scattered into the P × P layout
+    (:func:`~.normal._slot_scatter`), as the solver's normal equations are: N·C·K² products
+    rather than N·C·P² (a 31-channel fit: K = 4, P = 64)."""
+    d = _with_geometry(d, wi, wo)
+    J, r, _ = _weighted_tangents(cfg, base, d, x, jnp.ones_like(x))  # (K, N, C), (N, C)
+    sv = J * r[None]  # each value's score, by slot
     seg = jnp.where(labels >= 0, labels, n_segments)  # out of range: dropped
-    out = {"A": Jf.T @ Jf, "meat": sv.T @ sv,
-           "S": jax.ops.segment_sum(sv.reshape(J.shape).sum(axis=1), seg, n_segments)}
+    p = cfg.n_free
+    ih, ig = _slot_scatter(cfg)
+    no_g = jnp.zeros((cfg.n_channels, len(cfg.slots)), x.dtype)
+    A, _ = _dense_normal(cfg, jnp.einsum("knc,lnc->ckl", J, J), no_g)
+    meat, _ = _dense_normal(cfg, jnp.einsum("knc,lnc->ckl", sv, sv), no_g)
+    Sg = jax.ops.segment_sum(jnp.transpose(sv, (1, 2, 0)), seg, n_segments)  # (G, C, K)
+    S = jnp.zeros((n_segments, p), x.dtype).at[:, ig].add(Sg.reshape(n_segments, -1))
+    out = {"A": A, "meat": meat, "S": S}
     if per_cluster:
-        out["Ag"] = jax.ops.segment_sum(jnp.einsum("ncp,ncq->npq", J, J), seg, n_segments)
+        Gg = jax.ops.segment_sum(jnp.einsum("knc,lnc->nckl", J, J), seg, n_segments)
+        out["Ag"] = jnp.zeros((n_segments, p * p), x.dtype).at[:, ih].add(
+            Gg.reshape(n_segments, -1)).reshape(n_segments, p, p)
     return out
 
 
