@@ -105,8 +105,13 @@ def _unexecuted(src: pathlib.Path) -> bytes:
     if nb.get("nbformat_minor", 0) < 5:  # cell ids arrived with nbformat 4.5
         note.pop("id")
     cells = nb["cells"]
-    at = 1 if cells and cells[0]["cell_type"] == "markdown" else 0
-    nb["cells"] = cells[:at] + [note] + cells[at:]
+    first = cells[0] if cells and cells[0]["cell_type"] == "markdown" else None
+    source = "".join(first["source"]) if first else ""
+    if source.startswith("# "):  # right under the title
+        title, _, rest = source.partition("\n")
+        first["source"] = title + "\n\n" + "".join(note["source"]) + "\n" + rest
+    else:
+        nb["cells"] = [note, *cells]
     return json.dumps(nb, indent=1).encode()
 
 
