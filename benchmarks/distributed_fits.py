@@ -7,11 +7,13 @@ gonioreflectometer, one seed each) in ASTM files, of ``--sizes`` samples (the fi
 lab's database come from a few acquisition plans: a few shapes). Texture: ``--texels``
 items × ``--texel-n`` shared direction pairs × 3 channels (2 % noise), split in chunks.
 
-Each configuration runs three times on the same cluster: *cold* (the workers import brdffit
-and compile every program, sharing one compilation cache folder as the command line's
-workers do) and *warm* (the faster of two more runs: the programs compiled, what every
-later item costs). The local cluster's start-up is timed apart. The per-task scheduling
-overhead is measured directly, as the wall time per task of ``client.map`` over empty tasks.
+Each configuration runs first *cold* (the workers import brdffit and compile every program,
+sharing one compilation cache folder as the command line's workers do), then *warm*
+(``--rounds`` more runs, the fastest counts: the programs compiled, what every later item
+costs); the warm runs of the three configurations alternate, round after round, since the
+load of other users of the machine changes from second to second. The local cluster's
+start-up is timed apart. The per-task scheduling overhead is measured directly, as the wall
+time per task of ``client.map`` over empty tasks.
 
 Scaling model (warm run of n items in T tasks on W workers):
 
@@ -30,6 +32,7 @@ Usage: ``python benchmarks/distributed_fits.py [--files 48] [--sizes 400,1600] [
 """
 
 import argparse
+import contextlib
 import math
 import os
 import pathlib
@@ -128,44 +131,54 @@ def run(args) -> str:
         def local_pass():
             return [bf.fit(bf.read_measurement(p), MODEL) for p in paths]
 
-        ref, t_local_cold = timed(local_pass)
-        _, t_local_warm = timed(local_pass)
-        db = {"local": (t_local_cold, t_local_warm)}
-        overhead = {}
-        diff = {}
-        for w in (1, 2):
-            t = time.perf_counter()
-            with client_for(w, None) as client:
-                client.wait_for_workers(w)
-                t_start = time.perf_counter() - t
-                # the workers of one host share compiled programs (as the CLI's workers do)
-                cache = str(pathlib.Path(tmp) / f"jax-cache-{w}")
-                got, t_cold = timed(bf.fit_files, paths, MODEL, scheduler=client,
-                                    compilation_cache=cache)
-                warm = [timed(bf.fit_files, paths, MODEL, scheduler=client,
-                              compilation_cache=cache) for _ in range(2)]
-                got2, t_warm = warm[-1][0], min(t for _, t in warm)
-                tasks = math.ceil(n / max(1, math.ceil(n / (w * 4))))
-                overhead[w] = task_overhead(client)
-                diff[f"files, {w} worker(s)"] = max(max_rel_diff(got, ref),
-                                                    max_rel_diff(got2, ref))
-            db[w] = (t_start, t_cold, t_warm, tasks)
-
         geo, vals = make_texture(args.texels, args.texel_n)
-        tex_ref, t_tex_cold = timed(bf.fit_many, geo, MODEL, values=vals)
-        _, t_tex_warm = timed(bf.fit_many, geo, MODEL, values=vals)
-        tex = {"local": (t_tex_cold, t_tex_warm)}
+        overhead, diff, db, tex = {}, {}, {}, {}
+        with contextlib.ExitStack() as stack:
+            # Both clusters live at once and the warm runs alternate between the three
+            # configurations, round after round (minimum of each): the other users' load on
+            # this machine changes from second to second.
+            clients, starts = {}, {}
+            for w in (1, 2):
+                t = time.perf_counter()
+                clients[w] = stack.enter_context(client_for(w, None))
+                clients[w].wait_for_workers(w)
+                starts[w] = time.perf_counter() - t
+            caches = {w: str(pathlib.Path(tmp) / f"jax-cache-{w}") for w in (1, 2)}
+
+            def files_run(w):
+                if w == 0:
+                    return local_pass()
+                # the workers of one host share compiled programs (as the CLI's workers do)
+                return bf.fit_files(paths, MODEL, scheduler=clients[w],
+                                    compilation_cache=caches[w])
+
+            def texels_run(w):
+                if w == 0:
+                    return bf.fit_many(geo, MODEL, values=vals)
+                return bf.fit_many_distributed(geo, MODEL, values=vals, scheduler=clients[w],
+                                               compilation_cache=caches[w])
+
+            for name, fn, table in (("files", files_run, db), ("texels", texels_run, tex)):
+                cold = {w: timed(fn, w) for w in (0, 1, 2)}
+                warm = {w: [] for w in (0, 1, 2)}
+                for _ in range(args.rounds):
+                    for w in (0, 1, 2):
+                        got, t = timed(fn, w)
+                        warm[w].append(t)
+                        if w:
+                            diff[f"{name}, {w} worker(s)"] = max(
+                                diff.get(f"{name}, {w} worker(s)", 0.0),
+                                max_rel_diff(got, cold[0][0]), max_rel_diff(cold[w][0],
+                                                                            cold[0][0]))
+                for w in (0, 1, 2):
+                    table[w] = (cold[w][1], min(warm[w]))
+            for w in (1, 2):
+                overhead[w] = task_overhead(clients[w])
         for w in (1, 2):
-            with client_for(w, None) as client:
-                client.wait_for_workers(w)
-                cache = str(pathlib.Path(tmp) / f"jax-cache-{w}")
-                got, t_cold = timed(bf.fit_many_distributed, geo, MODEL, values=vals,
-                                    scheduler=client, compilation_cache=cache)
-                t_warm = min(timed(bf.fit_many_distributed, geo, MODEL, values=vals,
-                                   scheduler=client, compilation_cache=cache)[1]
-                             for _ in range(2))
-                diff[f"texels, {w} worker(s)"] = max_rel_diff(got, tex_ref)
-            tex[w] = (t_cold, t_warm, w * 4)
+            db[w] = (starts[w], *db[w], math.ceil(n / max(1, math.ceil(n / (w * 4)))))
+            tex[w] = (*tex[w], w * 4)
+        t_local_cold, t_local_warm = db[0]
+        t_tex_cold, t_tex_warm = tex[0]
 
     # -- the scaling model, from the database runs -------------------------------------------
     s = float(np.mean([overhead[1], overhead[2]]))
@@ -181,7 +194,7 @@ def run(args) -> str:
         f"load average at the end {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (1 / 5 / 15 "
         f"min); Python {platform.python_version()}; command `python benchmarks/distributed_fits.py "
         f"--files {args.files} --sizes {args.sizes} --texels {args.texels} "
-        f"--texel-n {args.texel_n}`.")
+        f"--texel-n {args.texel_n} --rounds {args.rounds}`.")
     say("")
     say(f"Database: {n} ASTM files of {args.sizes} samples ({MODEL}, `bf.fit` defaults); "
         f"made in {t_make:.1f} s.")
@@ -236,6 +249,7 @@ def main() -> None:
     ap.add_argument("--sizes", default="400,1600")
     ap.add_argument("--texels", type=int, default=2048)
     ap.add_argument("--texel-n", type=int, default=128)
+    ap.add_argument("--rounds", type=int, default=3, help="warm runs of each configuration")
     ap.add_argument("--output", default=None)
     args = ap.parse_args()
     report = run(args)
