@@ -16,6 +16,7 @@ call compiles.
 """
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -73,10 +74,10 @@ def texture(b: int, n: int):
     return wi, wo, out, truth
 
 
-def evaluation_time(geometry, values, lanes: int, repeats: int = 30) -> float:
-    """Median seconds of one jitted, batched evaluation of the LM step's quantities (JᵀJ,
-    Jᵀr, rᵀr: one model evaluation with its tangents) for ``lanes`` texels — what each
-    vectorised step of the pool evaluates."""
+def evaluation_time(geometry, values, lanes: int, repeats: int = 30) -> tuple[float, float]:
+    """Median seconds (wall, CPU) of one jitted, batched evaluation of the LM step's
+    quantities (JᵀJ, Jᵀr, rᵀr: one model evaluation with its tangents) for ``lanes``
+    texels — what each vectorised step of the pool evaluates."""
     import jax
     import jax.numpy as jnp
 
@@ -98,12 +99,70 @@ def evaluation_time(geometry, values, lanes: int, repeats: int = 30) -> float:
         return jax.vmap(one)(u, y)
 
     jax.block_until_ready(ev(u, y))
-    ts = []
+    ts, cs = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         jax.block_until_ready(ev(u, y))
         ts.append(time.perf_counter() - t0)
-    return statistics.median(ts)
+        cs.append(time.process_time() - c0)
+    return statistics.median(ts), statistics.median(cs)
+
+
+def stage_times(geometry, values, lanes: int, repeats: int = 3) -> dict:
+    """CPU seconds of the texel program's parts on one chunk of ``values`` (all valid):
+    the whole program, its start stage (the batch start grid) and its solves (the pool),
+    the rest being the finish (covariances); and that chunk's floor."""
+    import jax
+    import jax.numpy as jnp
+
+    from brdffit._fit.batch_starts import _batch_starts
+    from brdffit._fit.preparation import prepare
+    from brdffit._fit.problem import _Data
+    from brdffit._fit.solver import _solve_pool
+    from brdffit._fit.start import _grid_columns, _grid_features
+    from brdffit._fit.texels import _program_texels
+
+    prob = prepare(geometry, "cook-torrance", starts=1)
+    cfg = dataclasses.replace(prob.cfg, shared_geometry=True)
+    sh = {"g": prob.data.g, "cos_i": prob.data.cos_i}
+    y = jnp.asarray(values)
+    ones = jnp.ones_like(y)
+    mask = jnp.ones(y.shape, bool)
+    batched = {"y": y, "sigma": ones, "weight": ones, "mask": mask}
+
+    @jax.jit
+    def starts(batched):
+        cols = _grid_columns(cfg, prob.base, sh["g"], prob.grid_u, y.shape[1:])
+        return _batch_starts(cfg, sh["g"], sh["cos_i"], batched, prob.grid_u, prob.extra_u,
+                             _grid_features(cols), lanes)
+
+    @jax.jit
+    def pool(batched, u0):
+        d = _Data(sh["g"], batched["y"], batched["sigma"], sh["cos_i"], batched["weight"],
+                  batched["mask"])
+        return _solve_pool(cfg, prob.base, d, u0[:, 0], lanes, per_item_geometry=False)
+
+    def cpu(fn, *a):
+        out = jax.block_until_ready(fn(*a))
+        cs = []
+        for _ in range(repeats):
+            c0 = time.process_time()
+            jax.block_until_ready(fn(*a))
+            cs.append(time.process_time() - c0)
+        return out, min(cs)
+
+    out, t_all = cpu(lambda: _program_texels(cfg, prob.base, sh, y, None, mask,
+                                             jnp.ones(y.shape[1:]), prob.grid_u,
+                                             prob.extra_u, lanes))
+    u0, t_starts = cpu(starts, batched)
+    _, t_pool = cpu(pool, batched, u0)
+    steps = int(np.asarray(out["steps"]).sum())
+    _, c_eval = evaluation_time(geometry, values, lanes)
+    b = y.shape[0]
+    return {"chunk": b, "program_cpu_us": t_all / b * 1e6, "starts_cpu_us": t_starts / b * 1e6,
+            "solves_cpu_us": t_pool / b * 1e6,
+            "finish_cpu_us": (t_all - t_starts - t_pool) / b * 1e6,
+            "floor_cpu_us": steps / lanes * c_eval / b * 1e6}
 
 
 BASELINE_SCRIPT = r"""
@@ -112,12 +171,13 @@ import numpy as np
 import brdffit as bf
 d = np.load(sys.argv[1])
 m = bf.Measurement(wi=d["wi"], wo=d["wo"], values=d["values"][0], channels=("r", "g", "b"))
-walls = []
+walls, cpus = [], []
 for _ in range(2):
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = bf.fit_many(m, "cook-torrance", values=d["values"])
     walls.append(time.perf_counter() - t0)
-print(json.dumps({"walls": walls, "steps": int(sum(r.n_steps for r in res)),
+    cpus.append(time.process_time() - c0)
+print(json.dumps({"walls": walls, "cpus": cpus, "steps": int(sum(r.n_steps for r in res)),
                   "m": [r.params["m"] for r in res], "module": bf.__file__}))
 """
 
@@ -156,6 +216,8 @@ def main() -> None:
                     "(instead of extracting --baseline)")
     ap.add_argument("--no-baseline", action="store_true")
     ap.add_argument("--json", help="write the figures to this file")
+    ap.add_argument("--stages", action="store_true",
+                    help="only the program's parts on one chunk (CPU µs per texel)")
     args = ap.parse_args()
 
     import brdffit as bf
@@ -167,20 +229,30 @@ def main() -> None:
     print(f"batch: {b} texels × {n} pairs × 3 channels, simulated in "
           f"{time.perf_counter() - t0:.1f} s", flush=True)
     geometry = bf.Measurement(wi=wi, wo=wo, values=vals[0], channels=("r", "g", "b"))
+    if args.stages:
+        from brdffit._fit.texels import TEXEL_CHUNK
+
+        for key, v in stage_times(geometry, vals[:TEXEL_CHUNK], POOL_LANES).items():
+            print(f"{key}: {v:.1f}")
+        return
     load0 = os.getloadavg()
-    walls, fit = [], None
+    walls, cpus, fit = [], [], None
     for _ in range(2):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fit = bf.fit_texels(geometry, vals)
         walls.append(time.perf_counter() - t0)
-        print(f"fit_texels: {walls[-1]:.2f} s", flush=True)
+        cpus.append(time.process_time() - c0)
+        print(f"fit_texels: {walls[-1]:.2f} s (CPU {cpus[-1]:.2f} s)", flush=True)
     steps = int(fit.n_steps.sum())
-    t_eval = evaluation_time(geometry, vals, POOL_LANES)
+    t_eval, c_eval = evaluation_time(geometry, vals, POOL_LANES)
     floor = steps / POOL_LANES * t_eval
     m_err = float(np.median(np.abs(fit.params["m"] / truth["m"] - 1.0)))
     fig = {
         "texels": b, "pairs": n, "channels": 3, "lanes": POOL_LANES,
         "fit_texels_first_s": walls[0], "fit_texels_s": walls[1],
+        "fit_texels_cpu_s": cpus[1], "eval_cpu_s": c_eval,
+        "floor_cpu_s": steps / POOL_LANES * c_eval,
+        "cpu_ratio_to_floor": cpus[1] / (steps / POOL_LANES * c_eval),
         "converged": int(fit.converged.sum()), "steps_total": steps,
         "steps_per_texel": steps / b, "eval_s": t_eval, "floor_s": floor,
         "ratio_to_floor": walls[1] / floor, "median_rel_err_m": m_err,
@@ -188,12 +260,14 @@ def main() -> None:
     }
     k = min(args.many_texels, b)
     sub = vals[:k]
-    walls_now = []
+    walls_now, cpus_now = [], []
     for _ in range(2):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         many = bf.fit_many(geometry, "cook-torrance", values=sub)
         walls_now.append(time.perf_counter() - t0)
+        cpus_now.append(time.process_time() - c0)
     fig |= {"many_texels": k, "fit_many_now_first_s": walls_now[0],
+            "fit_many_now_cpu_s": cpus_now[1],
             "fit_many_now_s": walls_now[1], "fit_many_now_scaled_s": walls_now[1] * b / k}
     same = np.max(np.abs(np.array([r.params["m"] for r in many]) / fit.params["m"][:k] - 1))
     fig["max_rel_diff_m_vs_fit_many_now"] = float(same)
@@ -202,6 +276,8 @@ def main() -> None:
         base = baseline_fit_many(args.baseline, wi, wo, sub, args.baseline_tree)
         fig |= {"baseline": args.baseline, "fit_many_before_first_s": base["walls"][0],
                 "fit_many_before_s": base["walls"][1],
+                "fit_many_before_cpu_s": base["cpus"][1],
+                "cpu_speedup_vs_before": base["cpus"][1] * b / k / cpus[1],
                 "fit_many_before_scaled_s": base["walls"][1] * b / k,
                 "speedup_vs_before": base["walls"][1] * b / k / walls[1],
                 "speedup_vs_before_first_calls": base["walls"][0] * b / k / walls[0],
