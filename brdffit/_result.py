@@ -20,6 +20,17 @@ def _to_jsonable(x: Any) -> Any:
     if isinstance(x, (list, tuple)):
         return [_to_jsonable(v) for v in x]
     if isinstance(x, np.ndarray):
+        if x.dtype.kind in "biu":
+            return x.tolist()
+        if x.dtype.kind == "f":  # whole arrays at once (a spectral fit's residuals: 10⁵ values)
+            finite = np.isfinite(x)
+            if finite.all():
+                return x.tolist()
+            out = x.astype(object)
+            out[np.isnan(x)] = "nan"
+            out[np.isposinf(x)] = "inf"
+            out[np.isneginf(x)] = "-inf"
+            return out.tolist()
         return _to_jsonable(x.tolist())
     if isinstance(x, (np.bool_, bool)):
         return bool(x)

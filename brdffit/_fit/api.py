@@ -16,7 +16,7 @@ from .defaults import (
     RTOL,
     SUBSAMPLE,
 )
-from .errors import check_error_options, estimate
+from .errors import check_error_options, estimate, with_robust_sums
 from .preparation import bucket_rows, prepare
 from .results import _combine_channels, _result_from, _single_facts
 from .scale import free_scale_for, rescaled, signal_level, with_free_scale
@@ -132,16 +132,18 @@ def fit(
         max_steps=max_steps, subsample=subsample, pad_to=pad_to,
         defer_geometry=None,
     )
+    prob = with_robust_sums(seen, prob, err)
     out = _run_program(prob)  # dispatched: it runs while the host gathers the data's facts
     facts = _single_facts(prob)
     # (made numpy arrays once, by _result_from)
     out = _with_direct_statistics(prob, jax.block_until_ready(out))
+    sums = out.pop("robust", None)
     result = _result_from(prob, out, time.perf_counter() - t0, facts)
     # the errors on the data as the fit saw them (a free scale's delta method follows)
     result = estimate(seen, prob, result, {
         "loss": prob.loss.name, "fixed": fixed, "max_theta": max_theta, "weights": weights,
         "solver": solver, "rtol": rtol, "atol": atol, "max_steps": max_steps,
-        "subsample": subsample, "pad_to": pad_to}, err)
+        "subsample": subsample, "pad_to": pad_to}, err, sums)
     if free_scale:
         result = with_free_scale(result, measurement, s0, albedo)
     result.wall_time_s = time.perf_counter() - t0

@@ -35,7 +35,6 @@ import statistics
 from collections.abc import Mapping
 from typing import Any
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -56,10 +55,8 @@ from .defaults import (
     REFIT_BATCH,
 )
 from .diagnostics import _wilson_hilferty
-from .fields import _with_geometry
-from .normal import _dense_normal, _slot_scatter, _weighted_tangents
 from .preparation import Problem, sample_weights
-from .problem import _Config, _Data
+from .robust import _robust_sums, robust_layout
 
 RESAMPLED = ("jackknife", "bootstrap")
 SYSTEMATIC = "systematic residuals"  # how diagnostics' residual-structure warnings begin
@@ -135,39 +132,7 @@ def cluster_labels(measurement: Measurement, opts: ErrorOptions, fitted: np.ndar
     return out, int(uniq.shape[0]), what
 
 
-# --- the Jacobian at the optimum ------------------------------------------------------------
-def _robust_sums(cfg: _Config, base, d: _Data, wi, wo, x, labels, n_segments: int,
-                 per_cluster: bool) -> dict:
-    """What the robust covariances need, as P × P (or G × P) sums, computed by XLA next to
-    J (large host matrix products would leave numpy's BLAS to run them): A = JᵀJ, the HC
-    meat Σᵢ sᵢsᵢᵀ (sᵢ = Jᵢ rᵢ, value i's score), the cluster scores S_g and, with
-    ``per_cluster``, A_g = J_gᵀJ_g, over ``n_segments`` segments (labels −1, samples
-    without a fitted value, are dropped).
-
-    J by slot (:func:`~.normal._weighted_tangents`, closed form for lobe models): every sum
-    is formed per channel over the K slots and scattered into the P × P layout
-    (:func:`~.normal._slot_scatter`), as the solver's normal equations are: N·C·K² products
-    rather than N·C·P² (a 31-channel fit: K = 4, P = 64)."""
-    d = _with_geometry(d, wi, wo)
-    J, r, _ = _weighted_tangents(cfg, base, d, x, jnp.ones_like(x))  # (K, N, C), (N, C)
-    sv = J * r[None]  # each value's score, by slot
-    seg = jnp.where(labels >= 0, labels, n_segments)  # out of range: dropped
-    p = cfg.n_free
-    ih, ig = _slot_scatter(cfg)
-    no_g = jnp.zeros((cfg.n_channels, len(cfg.slots)), x.dtype)
-    A, _ = _dense_normal(cfg, jnp.einsum("knc,lnc->ckl", J, J), no_g)
-    meat, _ = _dense_normal(cfg, jnp.einsum("knc,lnc->ckl", sv, sv), no_g)
-    Sg = jax.ops.segment_sum(jnp.transpose(sv, (1, 2, 0)), seg, n_segments)  # (G, C, K)
-    S = jnp.zeros((n_segments, p), x.dtype).at[:, ig].add(Sg.reshape(n_segments, -1))
-    out = {"A": A, "meat": meat, "S": S}
-    if per_cluster:
-        Gg = jax.ops.segment_sum(jnp.einsum("knc,lnc->nckl", J, J), seg, n_segments)
-        out["Ag"] = jnp.zeros((n_segments, p * p), x.dtype).at[:, ih].add(
-            Gg.reshape(n_segments, -1)).reshape(n_segments, p, p)
-    return out
-
-
-_robust_sums_jit = filter_jit(_robust_sums)
+_robust_sums_jit = filter_jit(_robust_sums)  # when the fit's program did not form them
 
 
 def _bread(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -196,21 +161,20 @@ def _sandwich(inv: np.ndarray, ident: np.ndarray, meat: np.ndarray, factor: floa
 
 
 def robust_covariance(prob: Problem, x: np.ndarray, kind: str, labels: np.ndarray,
-                      n_groups: int, correction: str = "CR3") -> tuple[np.ndarray, dict]:
+                      n_groups: int, correction: str = "CR3", sums: dict | None = None
+                      ) -> tuple[np.ndarray, dict]:
     """The ``sandwich`` or ``cluster`` covariance (P, P) at the optimum ``x`` and what the
     result records about it (module docstring; ``labels`` (N,): :func:`cluster_labels`,
     −1 for samples without a fitted value). ``correction`` of the cluster estimator:
     ``"CR3"`` (what ``errors="cluster"`` uses; CR1 beyond CR3_MAX_GROUPS clusters, where
-    the two agree and G solves would cost more than the fit) or ``"CR1"``."""
+    the two agree and G solves would cost more than the fit) or ``"CR1"``. ``sums``: the
+    sums of :func:`~.robust._robust_sums` at ``x`` when the fit's program formed them."""
     cr3 = kind == "cluster" and correction == "CR3" and n_groups <= CR3_MAX_GROUPS
-    # A_g whenever CR3 could use it: sandwich and cluster then share one compiled program
-    per_cluster = n_groups <= CR3_MAX_GROUPS
-    # segments: G rounded up to a power of two (at least 16), so that files with 7, 13 or 16
-    # incidence directions share one compiled program; beyond CR3, one per sample row
-    n_seg = (max(16, 1 << (int(n_groups) - 1).bit_length()) if n_groups <= CR3_MAX_GROUPS
-             else prob.mask.shape[0])
-    sums = _robust_sums_jit(prob.cfg, prob.base, prob.data, prob.wi, prob.wo, jnp.asarray(x),
-                            jnp.asarray(labels), int(n_seg), bool(per_cluster))
+    if sums is None:  # not computed by the fit's program (robust_layout)
+        n_seg, per_cluster = robust_layout(n_groups, prob.mask.shape[0])
+        sums = _robust_sums_jit(prob.cfg, prob.base, prob.data, prob.wi, prob.wo,
+                                jnp.asarray(x), jnp.asarray(labels), int(n_seg),
+                                bool(per_cluster))
     A = np.asarray(sums["A"])
     inv, ident = _bread(A)
     n, p = int(np.count_nonzero(prob.mask)), prob.cfg.n_free
@@ -376,11 +340,30 @@ def _slot_names(result: FitResult) -> list[str]:
     return out
 
 
+def with_robust_sums(measurement: Measurement, prob: Problem, opts: ErrorOptions) -> Problem:
+    """``prob`` set to form the robust covariances' sums inside its fit program, when its
+    errors will need them: ``errors`` "sandwich" or "cluster", or the default without σ
+    (which is one of them, :func:`default_estimator`). One program instead of two per data
+    shape, and the sums' JᵀJ stands in for the solver's at a bound (no third program)."""
+    robust = opts.errors in ("sandwich", "cluster") or (
+        opts.errors is None and not prob.loss.noise_normalised)
+    if not robust or prob.cfg.n_free == 0:
+        return prob
+    n, n_pad = prob.n_orig, prob.mask.shape[0]
+    labels, n_groups, _ = cluster_labels(measurement, opts, np.asarray(prob.mask[:n]).any(1))
+    n_seg, per_cluster = robust_layout(n_groups, n_pad)
+    cfg = dataclasses.replace(prob.cfg, robust_segments=n_seg, robust_per_cluster=per_cluster)
+    full = np.concatenate([labels, np.full(n_pad - n, -1)]).astype(np.int32)
+    return dataclasses.replace(prob, cfg=cfg, labels_robust=full)
+
+
 def estimate(measurement: Measurement, prob: Problem, result: FitResult,
-             options: Mapping[str, Any], opts: ErrorOptions) -> FitResult:
+             options: Mapping[str, Any], opts: ErrorOptions, sums: dict | None = None
+             ) -> FitResult:
     """``result`` (classic errors) with the standard errors of ``opts.errors`` (None: the
     default rule, :func:`default_estimator`). ``measurement``, ``prob``: the data the fit
-    saw and its problem; ``options``: prepare's options."""
+    saw and its problem; ``options``: prepare's options; ``sums``: the robust sums as the
+    fit's program formed them (:func:`with_robust_sums`), or None."""
     n, n_pad = prob.n_orig, prob.mask.shape[0]
     fitted = np.asarray(prob.mask[:n]).any(axis=1)
     labels, n_groups, what = cluster_labels(measurement, opts, fitted)
@@ -401,6 +384,8 @@ def estimate(measurement: Measurement, prob: Problem, result: FitResult,
                                           n_groups, opts)
     else:
         x = _flat_params(result, _slot_names(result))
+        sums = None if sums is None else {k: np.asarray(v) for k, v in sums.items()}
         cov, extra = robust_covariance(
-            prob, x, kind, np.concatenate([labels, np.full(n_pad - n, -1)]), n_groups)
+            prob, x, kind, np.concatenate([labels, np.full(n_pad - n, -1)]), n_groups,
+            sums=sums)
     return with_covariance(result, cov, kind, detail | extra)

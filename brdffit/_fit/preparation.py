@@ -75,6 +75,7 @@ class Problem:
     sub_rows: Any = None  # (n_sub,) rows of the start-finding subsample (None: all rows)
     base_params: dict | None = None  # base.params(), from the host values (_base_model)
     directions: tuple | None = None  # (ωi, ωo) (N, 3) as host arrays (the residual checks)
+    labels_robust: Any = None  # (N,) int32 clusters when the program forms the robust sums
 
     def model(self, u) -> AbstractBRDF:
         """The model at unconstrained parameters ``u``."""

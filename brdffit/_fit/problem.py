@@ -49,6 +49,10 @@ class _Config:
     n_total: int
     n_grid_starts: int  # solver starts taken from the grid (0: no grid)
     shared_geometry: bool = False  # fit_many: one geometry for the whole batch
+    # a single fit's program also forms the robust covariances' sums in this many cluster
+    # segments (0: it does not; robust.robust_layout), with the per-cluster A_g or not
+    robust_segments: int = 0
+    robust_per_cluster: bool = False
 
     @property
     def n_free(self) -> int:

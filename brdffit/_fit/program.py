@@ -26,6 +26,7 @@ from .problem import (
     _residual,
     _u_to_x,
 )
+from .robust import _robust_sums
 from .solver import _solve
 from .start import (
     _grid_starts,
@@ -35,7 +36,8 @@ from .statistics import _h_direct, _lobe_sample_count, _with_statistics
 
 
 def _program_body(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u, extra_u, columns=None,
-                  sub_rows=None, host_fallback: bool = False, loose_starts: bool = False):
+                  sub_rows=None, host_fallback: bool = False, loose_starts: bool = False,
+                  labels=None):
     """Starts → batch of solves on the subsample → refinement on all data → final Jacobian
     (:func:`_starts_body`, then :func:`_solves_body`).
 
@@ -43,10 +45,10 @@ def _program_body(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u, extra_u, c
     sharing one geometry has computed them once for all items (no subsampling then).
     ``sub_rows``: the start-finding subsample's rows (:func:`_subsample_rows`), required
     when ``cfg.n_sub < cfg.n_total``. ``host_fallback``: see :func:`_finish`;
-    ``loose_starts``: see :func:`_solves_body`.
+    ``loose_starts``, ``labels``: see :func:`_solves_body`.
     """
     u0 = _starts_body(cfg, base, d, grid_u, extra_u, sub_rows, columns)
-    return _solves_body(cfg, base, d, u0, sub_rows, host_fallback, loose_starts)
+    return _solves_body(cfg, base, d, u0, sub_rows, host_fallback, loose_starts, labels)
 
 
 def _start_data(cfg: _Config, d: _Data, sub_rows) -> _Data:
@@ -64,13 +66,18 @@ def _starts_body(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u, extra_u, su
 
 
 def _solves_body(cfg: _Config, base: AbstractBRDF, d: _Data, u0, sub_rows=None,
-                 host_fallback: bool = False, loose_starts: bool = False) -> dict:
+                 host_fallback: bool = False, loose_starts: bool = False, labels=None
+                 ) -> dict:
     """The program's second part: the solves from the starts ``u0`` (on the subsample),
     the best one refined on all data, the outputs (:func:`_finish`) and "cost_start", the
     winning start's cost as its solve found it when the starts ran on all data (inf
     otherwise). ``loose_starts`` (a single fit's programs): several LM starts on all data
     are solved loosely and the best refined (:func:`_loose_starts_then_refine`); a batch
-    solves each to full tolerance, as its pool of lanes does."""
+    solves each to full tolerance, as its pool of lanes does. ``labels`` (N,) with
+    ``cfg.robust_segments``: the samples' clusters; the outputs then hold "robust", the
+    robust covariances' sums at the solution (:func:`.robust._robust_sums`), whose JᵀJ also
+    stands in for the solver's where that is not usable (no separate program then).
+    """
 
 
     one_stage = cfg.n_sub >= cfg.n_total
@@ -87,10 +94,11 @@ def _solves_body(cfg: _Config, base: AbstractBRDF, d: _Data, u0, sub_rows=None,
         u_f, res_f, steps_f, H_u, steps_start, steps_all = _loose_starts_then_refine(
             cfg, base, d, u0)
         ok_f = jnp.all(jnp.isfinite(u_f))
+        robust = _robust_at(cfg, base, d, u_f, labels)
         out = _finish(cfg, base, d, u_f, ok_f, H_u, res_f, steps_f, steps_start, steps_all,
-                      host_fallback=host_fallback)
+                      host_fallback=host_fallback, h_direct=_robust_h(robust))
         # the refinement accepts only steps that lower the cost: nothing to check (inf)
-        return out | {"cost_start": jnp.array(jnp.inf, u_f.dtype)}
+        return out | robust | {"cost_start": jnp.array(jnp.inf, u_f.dtype)}
     cfg_s = cfg if one_stage else dataclasses.replace(
         cfg, rtol=max(cfg.rtol, START_RTOL), atol=max(cfg.atol, START_ATOL))
     out_s = jax.lax.map(lambda u: _solve(cfg_s, base, sub, u, with_jtj=one_stage and keep_jtj,
@@ -113,9 +121,23 @@ def _solves_body(cfg: _Config, base: AbstractBRDF, d: _Data, u0, sub_rows=None,
         H_u = out_s[3][best] if keep_jtj else None
         steps_start = jnp.zeros_like(steps_f)  # no separate start-finding stage
         cost_start = out_s[-1][best]  # the winning solve's cost as the solver found it
+    robust = _robust_at(cfg, base, d, u_f, labels)
     out = _finish(cfg, base, d, u_f, ok_f, H_u, res_f, steps_f, steps_start,
-                  jnp.sum(steps_s), host_fallback=host_fallback)
-    return out | {"cost_start": cost_start}
+                  jnp.sum(steps_s), host_fallback=host_fallback, h_direct=_robust_h(robust))
+    return out | robust | {"cost_start": cost_start}
+
+
+def _robust_at(cfg: _Config, base: AbstractBRDF, d: _Data, u, labels) -> dict:
+    """{"robust": the robust covariances' sums at ``u``} when the config asks for them."""
+    if not cfg.robust_segments or labels is None or cfg.n_free == 0:
+        return {}
+    return {"robust": _robust_sums(cfg, base, d, None, None, _u_to_x(cfg, u), labels,
+                                   cfg.robust_segments, cfg.robust_per_cluster)}
+
+
+def _robust_h(robust: dict):
+    """JᵀJ w.r.t. the physical parameters from the robust sums (None without them)."""
+    return robust["robust"]["A"] if robust else None
 
 
 def _loose_starts_then_refine(cfg: _Config, base: AbstractBRDF, d: _Data, u0):
@@ -204,8 +226,8 @@ def _best_start(cfg: _Config, base: AbstractBRDF, sub: _Data, u0, u_s, solved_co
 
 
 def _finish(cfg: _Config, base: AbstractBRDF, d: _Data, u_f, ok_f, H_u, res_f, steps_f,
-            steps_start, steps_all, direct: bool = True, host_fallback: bool = False
-            ) -> dict:
+            steps_start, steps_all, direct: bool = True, host_fallback: bool = False,
+            h_direct=None) -> dict:
     """The program's outputs at the solution ``u_f``: values, residuals, cost, lobe
     samples and the parameters' statistics (:func:`_with_statistics`) from JᵀJ w.r.t. the
     physical parameters (from the solver's ``H_u``).
@@ -218,7 +240,8 @@ def _finish(cfg: _Config, base: AbstractBRDF, d: _Data, u_f, ok_f, H_u, res_f, s
     that every compile pays for; benchmarks/README.md, "Fit engine measurements"); or with
     ``direct=False`` (a batch deciding for a whole chunk, ``finish_chunk`` in
     :func:`_program_many`) for the chunks holding such an item, JᵀJ then returned as "H"
-    instead of the statistics.
+    instead of the statistics. ``h_direct``: JᵀJ w.r.t. x at the solution, already
+    formed (the robust sums, :func:`_robust_at`): it stands in where ``H_u`` is not usable.
     """
     loss = LOSSES[cfg.loss]
     x = _u_to_x(cfg, u_f)
@@ -235,7 +258,9 @@ def _finish(cfg: _Config, base: AbstractBRDF, d: _Data, u_f, ok_f, H_u, res_f, s
         usable = ok_f & jnp.all(jnp.abs(dxdu) > REUSE_MIN_SLOPE * (1.0 + jnp.abs(x)))
         usable &= jnp.all(jnp.isfinite(H_u))
         H = H_u / jnp.outer(dxdu, dxdu)
-        if direct and not host_fallback:
+        if h_direct is not None:
+            H = jnp.where(usable, H, h_direct)
+        elif direct and not host_fallback:
             H = jax.lax.cond(usable, lambda: H, lambda: _h_direct(cfg, base, d, x))
         else:
             extra = {"h_usable": usable}

@@ -21,21 +21,24 @@ from .program import _program_body, _solves_body, _starts_body
 from .statistics import _h_direct, _statistics
 
 
-def _single_starts(cfg: _Config, base, d: _Data, grid_u, extra_u, wi, wo, sub_rows):
+def _single_starts(cfg: _Config, base, d: _Data, grid_u, extra_u, wi, wo, sub_rows,
+                   labels=None):
     """A single fit's first program: its starts (:func:`_starts_body`)."""
     return _starts_body(cfg, base, _with_geometry(d, wi, wo), grid_u, extra_u, sub_rows)
 
 
-def _single_solves(cfg: _Config, base, d: _Data, u0, wi, wo, sub_rows):
+def _single_solves(cfg: _Config, base, d: _Data, u0, wi, wo, sub_rows, labels=None):
     """A single fit's second program: its solves and outputs (:func:`_solves_body`)."""
     return _solves_body(cfg, base, _with_geometry(d, wi, wo), u0, sub_rows,
-                        host_fallback=True, loose_starts=True)
+                        host_fallback=True, loose_starts=True, labels=labels)
 
 
-def _single_whole(cfg: _Config, base, d: _Data, grid_u, extra_u, wi, wo, sub_rows):
+def _single_whole(cfg: _Config, base, d: _Data, grid_u, extra_u, wi, wo, sub_rows,
+                  labels=None):
     """A single fit as one program: its starts, then its solves (:func:`_program_body`)."""
     return _program_body(cfg, base, _with_geometry(d, wi, wo), grid_u, extra_u,
-                         sub_rows=sub_rows, host_fallback=True, loose_starts=True)
+                         sub_rows=sub_rows, host_fallback=True, loose_starts=True,
+                         labels=labels)
 
 
 class _SinglePrograms:
@@ -78,8 +81,8 @@ class _SinglePrograms:
         return _single_starts(self.cfg, *self._args(xs))
 
     def flat_solves(self, *xs):  # the leaves, then the starts u0
-        b, d, gu, eu, wi, wo, rows = self._args(xs[:-1])
-        return _single_solves(self.cfg, b, d, xs[-1], wi, wo, rows)
+        b, d, gu, eu, wi, wo, rows, labels = self._args(xs[:-1])
+        return _single_solves(self.cfg, b, d, xs[-1], wi, wo, rows, labels)
 
     def flat_whole(self, *xs):
         return _single_whole(self.cfg, *self._args(xs))
@@ -129,7 +132,8 @@ def _run_program(prob: Problem) -> dict:
     key), the programs are traced as usual.
     """
     cfg, grid_u, extra_u = prob.cfg, prob.grid_u, prob.extra_u
-    tree = (prob.base, prob.data, grid_u, extra_u, prob.wi, prob.wo, prob.sub_rows)
+    tree = (prob.base, prob.data, grid_u, extra_u, prob.wi, prob.wo, prob.sub_rows,
+            prob.labels_robust)
     leaves, treedef = jax.tree_util.tree_flatten(tree)
     static = None  # every leaf an array (brdffit's models): nothing to partition out
     if not all(eqx.is_array(a) for a in leaves):

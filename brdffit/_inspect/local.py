@@ -16,7 +16,6 @@ data's own noise-and-roughness level in log space (``brdffit._losses.robust_scal
 """
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .._geometry import to_half_diff_np
 
@@ -61,6 +60,8 @@ def _local_fit(x: np.ndarray, z: np.ndarray, k: int) -> tuple[np.ndarray, np.nda
     """Leave-one-out local linear predictions a (n,) and neighbour scatter s (n,)."""
     n = len(z)
     k = min(k, n - 1)
+    from scipy.spatial import cKDTree  # imported when needed
+
     tree = cKDTree(x)
     _, idx = tree.query(x, k=k + 1)
     idx = idx[:, 1:]  # leave the value itself out

@@ -1,0 +1,53 @@
+"""The sums the robust (sandwich, cluster) covariances need, at the optimum (used by
+:mod:`.errors`, and formed inside a single fit's program when its errors will need them)."""
+
+import jax
+import jax.numpy as jnp
+
+from .defaults import CR3_MAX_GROUPS
+from .fields import _with_geometry
+from .normal import _dense_normal, _slot_scatter, _weighted_tangents
+from .problem import _Config, _Data
+
+
+def robust_layout(n_groups: int, n_rows: int) -> tuple[int, bool]:
+    """(segments, per_cluster) of the sums for ``n_groups`` clusters of ``n_rows`` rows:
+    G rounded up to a power of two (at least 16), so that files with 7, 13 or 16 incidence
+    directions share one compiled program, with the per-cluster A_g that CR3 needs; beyond
+    CR3_MAX_GROUPS clusters, one segment per sample row and no A_g."""
+    if n_groups <= CR3_MAX_GROUPS:
+        return max(16, 1 << (int(n_groups) - 1).bit_length()), True
+    return int(n_rows), False
+
+
+def _robust_sums(cfg: _Config, base, d: _Data, wi, wo, x, labels, n_segments: int,
+                 per_cluster: bool) -> dict:
+    """What the robust covariances need, as P × P (or G × P) sums, computed by XLA next to
+    J (large host matrix products would leave numpy's BLAS to run them): A = JᵀJ, the HC
+    meat Σᵢ sᵢsᵢᵀ (sᵢ = Jᵢ rᵢ, value i's score), the cluster scores S_g and, with
+    ``per_cluster``, A_g = J_gᵀJ_g, over ``n_segments`` segments (labels −1, samples
+    without a fitted value, are dropped).
+
+    J by slot (:func:`~.normal._weighted_tangents`, closed form for lobe models): every sum
+    is formed per channel over the K slots and scattered into the P × P layout
+    (:func:`~.normal._slot_scatter`), as the solver's normal equations are: N·C·K² products
+    rather than N·C·P² (a 31-channel fit: K = 4, P = 64)."""
+    d = _with_geometry(d, wi, wo)
+    J, r, _ = _weighted_tangents(cfg, base, d, x, jnp.ones_like(x))  # (K, N, C), (N, C)
+    sv = J * r[None]  # each value's score, by slot
+    seg = jnp.where(labels >= 0, labels, n_segments)  # out of range: dropped
+    p = cfg.n_free
+    ih, ig = _slot_scatter(cfg)
+    no_g = jnp.zeros((cfg.n_channels, len(cfg.slots)), x.dtype)
+    A, _ = _dense_normal(cfg, jnp.einsum("knc,lnc->ckl", J, J), no_g)
+    meat, _ = _dense_normal(cfg, jnp.einsum("knc,lnc->ckl", sv, sv), no_g)
+    Sg = jax.ops.segment_sum(jnp.transpose(sv, (1, 2, 0)), seg, n_segments)  # (G, C, K)
+    S = jnp.zeros((n_segments, p), x.dtype).at[:, ig].add(Sg.reshape(n_segments, -1))
+    out = {"A": A, "meat": meat, "S": S}
+    if per_cluster:
+        Gg = jax.ops.segment_sum(jnp.einsum("knc,lnc->nckl", J, J), seg, n_segments)
+        out["Ag"] = jnp.zeros((n_segments, p * p), x.dtype).at[:, ih].add(
+            Gg.reshape(n_segments, -1)).reshape(n_segments, p, p)
+    return out
+
+
