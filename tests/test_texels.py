@@ -181,3 +181,64 @@ def test_every_texel_is_fitted_as_fit_many_fits_it(texture):
     for name in fit.params:
         np.testing.assert_allclose(again.params[name], fit.params[name], rtol=SAME)
     np.testing.assert_array_equal(again.n_steps, fit.n_steps)
+
+
+@pytest.mark.slow  # ~20 s: two more programs (chi2 with a fixed parameter)
+def test_sigma_mask_fixed_and_max_theta_as_fit_many(texture):
+    geometry, vals, _, _ = texture
+    flat = vals.reshape(H * W, N, C)[3:19]  # texels with all their values
+    sigma = NOISE * np.abs(flat) + 1e-4
+    mask = np.ones(flat.shape, bool)
+    mask[:, :5, 1] = False  # the first five pairs' green values are not fitted
+    opts = {"fixed": {"eta": 1.5}, "max_theta": 75.0}
+    fit = brdffit.fit_texels(geometry, flat, sigma=sigma, mask=mask, lanes=LANES, **opts)
+    assert fit.loss == "chi2" and fit.shape == (16,) and "eta" not in fit.params
+    assert fit.fixed == {"eta": 1.5}
+    many = brdffit.fit_many(geometry, "cook-torrance", values=np.where(mask, flat, np.nan),
+                            sigma=sigma, lanes=LANES, workers=1, **opts)
+    assert list(fit.n_fitted) == [r.n_samples for r in many]
+    for name in fit.params:
+        want = np.stack([np.atleast_1d(r.params[name]) for r in many])
+        np.testing.assert_allclose(fit.params[name].reshape(16, -1), want, rtol=SAME)
+
+
+@pytest.mark.slow  # ~15 s: a start program per loss, two ways
+@pytest.mark.parametrize("loss", ["log", "log-floor", "chi2", "huber"])
+def test_batch_start_grid_equals_each_items_grid(loss):
+    # batch_starts' blocks (matrix products, select-free float32 ranking + float64 recheck)
+    # pick the grid points and amplitudes the per-item grid (start._grid_starts) picks
+    import dataclasses
+
+    from brdffit._fit.batch_starts import _batch_starts
+    from brdffit._fit.preparation import prepare
+    from brdffit._fit.problem import _Data
+    from brdffit._fit.program import _start_points
+    from brdffit._fit.start import _grid_columns, _grid_features
+    from brdffit._losses import floor_of
+
+    wi, wo = random_hemisphere_pairs(N, 5, lift=0.2)
+    rng = np.random.default_rng(2)
+    b = 12
+    f = np.stack([np.asarray(brdffit.make_model(
+        "cook-torrance", kd=rng.uniform(0.05, 0.5, C), ks=rng.uniform(0.2, 0.9, C),
+        m=rng.uniform(0.1, 0.5), eta=rng.uniform(1.3, 1.9))(wi, wo)) for _ in range(b)])
+    y = f * np.exp(0.03 * rng.standard_normal(f.shape))
+    sigma = 0.03 * y if loss == "chi2" else None
+    m = brdffit.Measurement(wi=wi, wo=wo, values=y[0], sigma=None if sigma is None
+                            else sigma[0], channels=("r", "g", "b"))
+    prob = prepare(m, "cook-torrance", loss=loss, starts=3)
+    cfg = dataclasses.replace(prob.cfg, shared_geometry=True)
+    lossobj = prob.loss
+    s = (np.stack([np.broadcast_to(floor_of(v, np.ones_like(v, bool), lossobj, wi, wo),
+                                   v.shape) for v in y]) if lossobj.floored
+         else sigma if sigma is not None else np.ones_like(y))
+    batched = {"y": jnp.asarray(y), "sigma": jnp.asarray(s), "weight": jnp.ones_like(y),
+               "mask": jnp.ones(y.shape, bool)}
+    g, cos_i = prob.data.g, prob.data.cos_i
+    cols = _grid_columns(cfg, prob.base, g, prob.grid_u, y.shape[1:])
+    got = _batch_starts(cfg, g, cos_i, batched, prob.grid_u, prob.extra_u,
+                        _grid_features(cols), 5)  # blocks of 5: a remainder block too
+    want = jax.vmap(lambda yy, ss: _start_points(
+        cfg, prob.base, _Data(g, yy, ss, cos_i, jnp.ones_like(yy), jnp.ones(yy.shape, bool)),
+        prob.grid_u, prob.extra_u, cols))(batched["y"], batched["sigma"])
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-10, atol=1e-12)
