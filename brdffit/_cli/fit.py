@@ -268,16 +268,17 @@ def _distributed_options(workers: int | None, scheduler: str | None, batch: bool
 def _fit_distributed(paths, model, options, file_format, channels, distributed, advance):
     """Every file's FitResult (or its ValueError/OSError) from Dask workers
     (:func:`brdffit.fit_files`, each file with :func:`file_fit_options`); exit 2 when the
-    scheduler cannot be reached or Dask distributed is not installed."""
+    cluster fails (no scheduler at the address, no local cluster, workers lost too often) or
+    Dask distributed is not installed."""
     from .._distributed import fit_files
-    from .._distributed.cluster import LostWorkerError, SchedulerError
+    from .._distributed.cluster import DistributedError
 
     try:
         return fit_files(paths, model, format=file_format, channels=split_list(channels),
                          options_for=file_fit_options, on_error="return",
                          compilation_cache=enable_compilation_cache(), progress=advance,
                          **distributed, **options)
-    except (SchedulerError, LostWorkerError, ImportError, ValueError) as e:
+    except (DistributedError, ImportError, ValueError) as e:
         fail(escape(str(e)))
 
 

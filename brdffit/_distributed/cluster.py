@@ -16,11 +16,19 @@ CONNECT_TIMEOUT_S = 10.0  # how long to wait for a scheduler given by address
 CHUNKS_PER_WORKER = 4  # tasks per worker: finer balances load, coarser schedules less
 
 
-class SchedulerError(ConnectionError):
+class DistributedError(RuntimeError):
+    """The Dask cluster failed the fits (not a measurement's fault)."""
+
+
+class SchedulerError(DistributedError, ConnectionError):
     """The Dask scheduler named by address could not be reached."""
 
 
-class LostWorkerError(RuntimeError):
+class ClusterStartError(DistributedError):
+    """The embedded local cluster did not start."""
+
+
+class LostWorkerError(DistributedError):
     """A task's workers died more often than the scheduler allows
     (``distributed.scheduler.allowed-failures``): its items were not fitted."""
 
@@ -78,9 +86,19 @@ def client_for(workers: int | None, scheduler: Any) -> Iterator[Any]:
         finally:
             client.close()
         return
-    cluster = distributed.LocalCluster(
-        n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-        dashboard_address=None, silence_logs=logging.ERROR)
+    # dashboard off; the scheduler's own HTTP endpoints (health, metrics) on a free port of
+    # 127.0.0.1, not on the default 8787 another cluster may hold
+    try:
+        cluster = distributed.LocalCluster(
+            n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+            dashboard_address=None, silence_logs=logging.ERROR,
+            scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"})
+    except (RuntimeError, OSError, TimeoutError) as e:
+        raise ClusterStartError(
+            f"the local Dask cluster of {workers} worker processes did not start "
+            f"({type(e).__name__}: {e}); worker processes are started by re-importing the "
+            "calling script, which must be a file whose work runs under `if __name__ == "
+            "'__main__':`") from None
     try:
         with distributed.Client(cluster, set_as_default=False) as client:
             yield client
