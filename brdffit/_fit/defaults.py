@@ -108,6 +108,7 @@ CLUSTER_MIN_GROUPS = 5
 # More clusters than this (e.g. one per sample of random pairs): CR1, which then agrees with CR3
 # (the small-sample difference is O(1/G)) and needs no P × P solve per cluster
 CR3_MAX_GROUPS = 2000
+ROBUST_SUM_ENTRIES = 1 << 20  # the robust sums' A_g take up to this many entries (robust.py)
 DIRECTION_DECIMALS = 6  # incidence directions equal to this many decimals are one cluster
 BOOTSTRAP_RESAMPLES = 200  # cluster-bootstrap refits (Efron & Tibshirani 1993, §6.4: 25-200)
 BOOTSTRAP_SEED = 0  # the bootstrap's default seed: a fit's errors are reproducible

@@ -171,7 +171,7 @@ def robust_covariance(prob: Problem, x: np.ndarray, kind: str, labels: np.ndarra
     sums of :func:`~.robust._robust_sums` at ``x`` when the fit's program formed them."""
     cr3 = kind == "cluster" and correction == "CR3" and n_groups <= CR3_MAX_GROUPS
     if sums is None:  # not computed by the fit's program (robust_layout)
-        n_seg, per_cluster = robust_layout(n_groups, prob.mask.shape[0])
+        n_seg, per_cluster = robust_layout(n_groups, prob.mask.shape[0], prob.cfg.n_free)
         sums = _robust_sums_jit(prob.cfg, prob.base, prob.data, prob.wi, prob.wo,
                                 jnp.asarray(x), jnp.asarray(labels), int(n_seg),
                                 bool(per_cluster))
@@ -351,7 +351,7 @@ def with_robust_sums(measurement: Measurement, prob: Problem, opts: ErrorOptions
         return prob
     n, n_pad = prob.n_orig, prob.mask.shape[0]
     labels, n_groups, _ = cluster_labels(measurement, opts, np.asarray(prob.mask[:n]).any(1))
-    n_seg, per_cluster = robust_layout(n_groups, n_pad)
+    n_seg, per_cluster = robust_layout(n_groups, n_pad, prob.cfg.n_free)
     cfg = dataclasses.replace(prob.cfg, robust_segments=n_seg, robust_per_cluster=per_cluster)
     full = np.concatenate([labels, np.full(n_pad - n, -1)]).astype(np.int32)
     return dataclasses.replace(prob, cfg=cfg, labels_robust=full)

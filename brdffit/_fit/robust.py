@@ -4,20 +4,24 @@
 import jax
 import jax.numpy as jnp
 
-from .defaults import CR3_MAX_GROUPS
+from .defaults import CR3_MAX_GROUPS, ROBUST_SUM_ENTRIES
 from .fields import _with_geometry
 from .normal import _dense_normal, _slot_scatter, _weighted_tangents
 from .problem import _Config, _Data
 
 
-def robust_layout(n_groups: int, n_rows: int) -> tuple[int, bool]:
-    """(segments, per_cluster) of the sums for ``n_groups`` clusters of ``n_rows`` rows:
-    G rounded up to a power of two (at least 16), so that files with 7, 13 or 16 incidence
-    directions share one compiled program, with the per-cluster A_g that CR3 needs; beyond
-    CR3_MAX_GROUPS clusters, one segment per sample row and no A_g."""
-    if n_groups <= CR3_MAX_GROUPS:
-        return max(16, 1 << (int(n_groups) - 1).bit_length()), True
-    return int(n_rows), False
+def robust_layout(n_groups: int, n_rows: int, n_free: int) -> tuple[int, bool]:
+    """(segments, per_cluster) of the sums for ``n_groups`` clusters of ``n_rows`` rows and
+    ``n_free`` parameters: up to CR3_MAX_GROUPS clusters, at least as many segments as fit
+    in ROBUST_SUM_ENTRIES entries of the per-cluster A_g (G × P × P) that CR3 needs, a
+    power of two (so that files with 1, 7, 60 or 500 incidence directions share one compiled
+    program: 2 048 segments for a one-channel Cook–Torrance fit, 256 for 31 channels);
+    beyond, one segment per sample row and no A_g."""
+    if n_groups > CR3_MAX_GROUPS:
+        return int(n_rows), False
+    top = 1 << (CR3_MAX_GROUPS - 1).bit_length()
+    fit = 1 << max(0, (ROBUST_SUM_ENTRIES // max(1, n_free * n_free)).bit_length() - 1)
+    return max(1 << max(0, int(n_groups) - 1).bit_length(), min(top, max(16, fit))), True
 
 
 def _robust_sums(cfg: _Config, base, d: _Data, wi, wo, x, labels, n_segments: int,
