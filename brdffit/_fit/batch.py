@@ -186,7 +186,8 @@ def fit_many(
     ``workers`` parts solved by as many threads at once (default: ``MAX_WORKERS`` or the
     number of CPUs, whichever is fewer; the results do not depend on it). Returns one
     FitResult per item, in order; ``wall_time_s`` of each is the batch's time divided by
-    its size.
+    its size. For texture-sized stacked batches, :func:`~brdffit.fit_texels` fits the same
+    items with the same program and returns parameter maps instead of FitResults.
     """
     if workers is None:
         workers = max(1, min(MAX_WORKERS, os.cpu_count() or 1))
