@@ -5,6 +5,7 @@ result, pickled, its model rebuilt from its parameters on first use)."""
 import contextlib
 import logging
 import math
+import pickle
 from collections.abc import Iterator
 from typing import Any
 
@@ -122,8 +123,16 @@ def chunks(order: list[int], n_work: int, chunk_size: int | None) -> list[list[i
     return [order[i:i + chunk_size] for i in range(0, len(order), chunk_size)]
 
 
+def packed(part: list[tuple[int, Any]]) -> bytes:
+    """A task's ``[(index, value), …]`` as one pickle: Dask would serialise a list of
+    results element by element (0.29 s for 512 texel results, against 0.04 s as one
+    pickle)."""
+    return pickle.dumps(part, protocol=pickle.HIGHEST_PROTOCOL)
+
+
 def gather_keyed(client, futures, n: int, progress=None) -> list[Any]:
-    """Every chunk's ``[(index, value), …]``, as each finishes, into one list of ``n`` slots;
+    """Every chunk's :func:`packed` ``[(index, value), …]``, as each finishes, into one list
+    of ``n`` slots;
     raises when a slot is missing or filled twice (never expected: Dask gives one result per
     task)."""
     distributed = _import_distributed()
@@ -139,6 +148,7 @@ def gather_keyed(client, futures, n: int, progress=None) -> list[Any]:
                 "times (distributed.scheduler.allowed-failures): its items were not fitted; a "
                 "worker usually dies of memory (give each more, or fewer items per task with "
                 "chunk_size)") from None
+        part = pickle.loads(part)
         for i, value in part:
             seen[i] += 1
             out[i] = value

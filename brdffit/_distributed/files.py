@@ -14,6 +14,7 @@ from .cluster import (
     enable_cache,
     gather_keyed,
     n_workers,
+    packed,
     portable,
 )
 
@@ -39,7 +40,7 @@ def _fit_chunk(items, model, file_format, channels, options, options_for, cache_
         except (ValueError, OSError) as e:
             kind = "OSError" if isinstance(e, OSError) else "ValueError"
             out.append((i, ("error", kind, str(e))))
-    return out
+    return packed(out)
 
 
 def _check_options(options: dict[str, Any]) -> None:

@@ -14,6 +14,7 @@ from .cluster import (
     enable_cache,
     gather_keyed,
     n_workers,
+    packed,
     portable,
 )
 
@@ -39,7 +40,7 @@ def _fit_values(start, n_real, geometry, model, values, sigma, options, cache_di
     from .._fit import fit_many
 
     res = fit_many(geometry, model, values=values, sigma=sigma, **options)
-    return [(start + k, portable(r)) for k, r in enumerate(res[:n_real])]
+    return packed([(start + k, portable(r)) for k, r in enumerate(res[:n_real])])
 
 
 def fit_many_distributed(
