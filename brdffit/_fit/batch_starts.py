@@ -154,7 +154,7 @@ def _block_grid(cfg: _Config, g, cos_i: Array, items: dict, grid_u: Array, feats
     ranked = _grid_cost(lambda f, *a: fast(f, *a) * lo32(keep), lo32(f0)[None], lo32(B0)[None],
                         lo32(x), tuple(lo32(a) for a in data))
     ranked = jnp.where(jnp.isfinite(ranked), ranked, jnp.inf)
-    cand = jnp.sort(jnp.argsort(ranked, axis=1)[:, :k], axis=1)  # (l, k) grid indices
+    cand = jnp.sort(_lowest(ranked, k), axis=1)  # (l, k) grid indices
     pick = lambda a: jnp.take_along_axis(a, cand.reshape(cand.shape + (1,) * (a.ndim - 2)),  # noqa: E731
                                          axis=1)
     cost = _grid_cost(lambda f, *a: fast(f, *a) * keep.astype(f.dtype), f0[cand],
@@ -192,6 +192,14 @@ _SELECT_FREE = {
 }
 
 
+def _lowest(cost: Array, k: int) -> Array:
+    """The indices of the ``k`` lowest of each row of ``cost`` (l, G), lowest first, the
+    lower index first among equal costs: ``argsort(cost)[:, :k]`` (stable), by
+    ``lax.top_k`` (equal elements lower index first), which on the CPU costs ~0.5 µs per
+    row of 49 where a sort costs ~5.5 µs (benchmarks/README.md, "Texel batches")."""
+    return jax.lax.top_k(-cost, k)[1]
+
+
 def _batch_starts(cfg: _Config, g, cos_i: Array, batched: dict, grid_u: Array, extra_u,
                   feats: dict, block: int) -> Array:
     """Each item's solver starts (B, S, P), as :func:`.program._start_points` finds them
@@ -202,8 +210,8 @@ def _batch_starts(cfg: _Config, g, cos_i: Array, batched: dict, grid_u: Array, e
 
     def one_block(blk):
         u, cost = _block_grid(cfg, g, cos_i, blk, grid_u, feats)
-        order = jnp.argsort(jnp.where(jnp.isfinite(cost), cost, jnp.inf), axis=1)
-        best = jnp.take_along_axis(u, order[:, : cfg.n_grid_starts, None], axis=1)
+        order = _lowest(jnp.where(jnp.isfinite(cost), cost, jnp.inf), cfg.n_grid_starts)
+        best = jnp.take_along_axis(u, order[:, :, None], axis=1)
         if extra_u is None:
             return best
         given = jnp.broadcast_to(jnp.asarray(extra_u, best.dtype),
