@@ -72,9 +72,9 @@ def test_block_arrow_solve_equals_the_dense_solve(spectral):
 
 def test_bucket_rows_are_powers_of_two_within_the_range():
     assert bucket_rows(1) == bucket_rows(256) == 256
-    assert bucket_rows(257) == 512
-    assert bucket_rows(1439) == 2048
-    assert bucket_rows(1 << 17) == 1 << 17
+    assert bucket_rows(257) == bucket_rows(1439) == bucket_rows(4096) == 4096
+    assert bucket_rows(4097) == 65536
+    assert bucket_rows(70000) == bucket_rows(1 << 17) == 1 << 17
     assert bucket_rows((1 << 17) + 1) == (1 << 17) + 1  # large data keep their size
     for n in (300, 5000, 70000, 1_458_000):
         b = _block_rows(n)

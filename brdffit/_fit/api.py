@@ -70,8 +70,8 @@ def fit(
         find them on a strided subsample of N/8 values, at least 1 024 and at most this.
       pad_to: pad the measurement with masked rows to this many samples, so that files of
         different sizes share one compiled program (results are unchanged). Default: the
-        size bucket, the next power of two of at least 256 samples up to 131 072
-        (larger data: their own size); 0: no padding.
+        size bucket, 256 · 16^k samples up to 131 072 (larger data: their own size);
+        0: no padding.
       scale: ``"free"``: the values are a signal in arbitrary units, s · f_r, with an
         unknown overall scale s per channel, profiled out of the amplitudes and reported
         with its error as ``result.scale``; ``"known"``: the values are f_r in 1/sr;

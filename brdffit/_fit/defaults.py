@@ -24,9 +24,11 @@ NORMAL_RIDGE = 1e-13  # relative ridge keeping JᵀJ + λI positive definite (ra
 NORMAL_BLOCK = 65536  # rows per block of the streamed JᵀJ (normal.py). bench: #normal-block
 NORMAL_BLOCK_MIN = 256  # the smallest block: data below twice this are one block
 NORMAL_BLOCK_SPLIT = 16  # blocks of about n/16 rows between the two (normal._block_rows)
-# A measurement is padded with masked rows to the next power of two of at least this many
-# samples, up to BUCKET_MAX (larger ones keep their size): one compiled program per bucket.
+# A measurement is padded with masked rows to its size bucket, BUCKET_MIN · BUCKET_GROWTH^k up
+# to BUCKET_MAX (larger ones keep their size): one compiled program per bucket.
+# bench: #buckets
 BUCKET_MIN = 256
+BUCKET_GROWTH = 16
 BUCKET_MAX = 1 << 17
 REUSE_MIN_SLOPE = 1e-6  # |dx/du| below this (relative): JᵀJ w.r.t. x is evaluated directly
 

@@ -18,6 +18,7 @@ from .._result import FitResult
 from .defaults import (
     ATOL,
     BASE_MODELS_KEPT,
+    BUCKET_GROWTH,
     BUCKET_MAX,
     BUCKET_MIN,
     DEFER_GEOMETRY_N,
@@ -150,14 +151,20 @@ def _param_dict(cls: type, values, what: str) -> dict[str, Any]:
 
 
 def bucket_rows(n: int) -> int:
-    """The size bucket of a measurement of ``n`` samples: the next power of two of at least
-    BUCKET_MIN, for n up to BUCKET_MAX (larger data keep their size). A fit pads its data
-    with masked rows to the bucket, so that one compiled program serves every size in it;
-    the padding costs at most one block of the normal equations per step
-    (:func:`.normal._normal_equations`) and changes no result."""
+    """The size bucket of a measurement of ``n`` samples: BUCKET_MIN · BUCKET_GROWTH^k, the
+    smallest that holds n, for n up to BUCKET_MAX (then BUCKET_MAX; larger data keep their
+    size). A fit pads its data with masked rows to the bucket, so that one compiled program
+    serves every size in it: the padding costs at most one block of the normal equations per
+    solver step (:func:`.normal._normal_equations` skips the rest), a pass or two over it
+    where the program touches all rows once (start grid, residuals), and changes no
+    result. Buckets of ×16 (256, 4 096, 65 536, 131 072) put the shared real files' one-
+    channel fits into two programs (benchmarks/README.md, "Spectral fits and real files")."""
     if n > BUCKET_MAX:
         return n
-    return max(BUCKET_MIN, 1 << max(0, n - 1).bit_length())
+    b = BUCKET_MIN
+    while b < n:
+        b *= BUCKET_GROWTH
+    return min(b, BUCKET_MAX)
 
 
 def _pad(m: Measurement, n: int) -> Measurement:
