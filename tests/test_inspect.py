@@ -162,3 +162,20 @@ def test_offset_model_recovers_stray_light_and_huber_resists_outliers():
     assert huber == pytest.approx(0.3, rel=1e-3) and abs(log / 0.3 - 1) > 0.1
     with pytest.raises(ValueError, match="already has an offset"):
         bf.with_offset(cls)
+
+
+def test_spearman_matches_scipy():
+    """The reciprocity diagnosis's rank correlation (written out so that a fit does not
+    import scipy.stats) equals scipy's, ties included."""
+    import scipy.stats
+
+    from brdffit._inspect.reciprocity import spearman
+
+    rng = np.random.default_rng(1)
+    for n in (5, 60, 700):
+        x = np.round(rng.normal(size=n), 1)  # rounded: ties
+        y = 0.3 * x + np.round(rng.normal(size=n), 1)
+        ref = scipy.stats.spearmanr(x, y)
+        rho, p = spearman(x, y)
+        assert rho == pytest.approx(float(ref.statistic), rel=1e-12)
+        assert p == pytest.approx(float(ref.pvalue), rel=1e-9)

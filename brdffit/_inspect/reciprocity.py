@@ -105,6 +105,37 @@ def swap_pairs(wi, wo, values, mask):
     return out
 
 
+def _average_ranks(a: np.ndarray) -> np.ndarray:
+    """Ranks 1…n of ``a``, ties given their average rank (as scipy.stats.rankdata)."""
+    order = np.argsort(a, kind="mergesort")
+    s = a[order]
+    first = np.r_[True, s[1:] != s[:-1]]  # the first of each group of equal values
+    group = np.cumsum(first)  # 1 … number of groups
+    edges = np.r_[np.flatnonzero(first), len(a)]
+    ranks = np.empty(len(a))
+    ranks[order] = 0.5 * (edges[group - 1] + edges[group] + 1)
+    return ranks
+
+
+def spearman(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """Spearman's rank correlation ρ of ``x`` and ``y`` and its two-sided p-value from
+    Student's t with n − 2 degrees of freedom, t = ρ √((n − 2)/(1 − ρ²)) (as
+    scipy.stats.spearmanr, without importing scipy.stats: a second of a command's start)."""
+    from scipy.special import stdtr
+
+    n = len(x)
+    rx, ry = _average_ranks(np.asarray(x, float)), _average_ranks(np.asarray(y, float))
+    rx, ry = rx - rx.mean(), ry - ry.mean()
+    den = np.sqrt(np.sum(rx * rx) * np.sum(ry * ry))
+    if den == 0:
+        return float("nan"), float("nan")
+    rho = float(np.clip(np.sum(rx * ry) / den, -1.0, 1.0))
+    if abs(rho) == 1.0:  # perfectly monotonic: t is infinite
+        return rho, 0.0
+    t = rho * np.sqrt((n - 2) / ((rho + 1.0) * (1.0 - rho)))
+    return rho, float(2.0 * stdtr(n - 2, -abs(t)))
+
+
 def _gain_offset(f, partner):
     """f = g·partner + b fitted through the medians of (partner, f) in ``LEVEL_BINS``
     quantile bins of the partner's level (robust to the spread of single ratios):
@@ -212,11 +243,7 @@ def reciprocity_stats(wi, wo, values, mask, channels) -> dict:
         f_all, p_all = np.concatenate(f_all), np.concatenate(p_all)
         lr = np.log(f_all / p_all)
         factor = float(np.exp(np.median(lr)))
-        from scipy import stats  # imported when needed (a second to import)
-
-        test = stats.spearmanr(lr, np.log(p_all)) if len(lr) > 3 else None
-        rho_s = float(test.statistic) if test is not None else 0.0
-        p_s = float(test.pvalue) if test is not None else 1.0
+        rho_s, p_s = spearman(lr, np.log(p_all)) if len(lr) > 3 else (0.0, 1.0)
         g, b0, se_b = _gain_offset(f_all, p_all)
         # a pure offset b: f_grazing − f_partner = b at every level (median, robust SE)
         diff = f_all - p_all
