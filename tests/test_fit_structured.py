@@ -77,8 +77,9 @@ def test_bucket_rows_are_powers_of_two_within_the_range():
     assert bucket_rows(70000) == bucket_rows(1 << 17) == 1 << 17
     assert bucket_rows((1 << 17) + 1) == (1 << 17) + 1  # large data keep their size
     for n in (300, 5000, 70000, 1_458_000):
-        b = _block_rows(n)
-        assert b == n or (b & (b - 1) == 0 and n // b >= 2)
+        for c in (1, 3, 31):
+            b = _block_rows(n, c)
+            assert b == n or (b & (b - 1) == 0 and n // b >= 2 and b * c >= 8192)
 
 
 def test_padding_to_the_bucket_changes_no_result(spectral):
@@ -99,8 +100,8 @@ def test_padding_rows_skipped_by_the_block_loop(spectral):
     """The normal equations of data padded far beyond their size equal the unpadded ones."""
     small = spectral.select_channels([1])
     p0 = prepare(small, "cook-torrance", loss="log")
-    p1 = prepare(small, "cook-torrance", loss="log", pad_to=4096)
-    assert _block_rows(4096) < 4096
+    p1 = prepare(small, "cook-torrance", loss="log", pad_to=65536)
+    assert _block_rows(65536) < 65536
     u = _u_near_truth(p0)
     a, b = p0.normal_equations(u), p1.normal_equations(u)
     for x, y in zip(a, b, strict=True):

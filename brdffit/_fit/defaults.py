@@ -22,7 +22,7 @@ TRUST_INITIAL_SIZE = 1e3
 NULL_STEP_RTOL = 1e-13  # LM: a step changing the cost by less (relative) is a null step (accepted)
 NORMAL_RIDGE = 1e-13  # relative ridge keeping JᵀJ + λI positive definite (rank-deficient J)
 NORMAL_BLOCK = 65536  # rows per block of the streamed JᵀJ (normal.py). bench: #normal-block
-NORMAL_BLOCK_MIN = 256  # the smallest block: data below twice this are one block
+NORMAL_BLOCK_VALUES = 8192  # the smallest block holds this many values (normal._block_rows)
 NORMAL_BLOCK_SPLIT = 16  # blocks of about n/16 rows between the two (normal._block_rows)
 # A measurement is padded with masked rows to its size bucket, BUCKET_MIN · BUCKET_GROWTH^k up
 # to BUCKET_MAX (larger ones keep their size): one compiled program per bucket.
@@ -48,6 +48,10 @@ START_SUBSAMPLE_MIN = 1024
 # Start solves on a subsample need only their basin: they stop at these looser tolerances, then
 # the best is refined on all data. bench: #start-rtol
 START_RTOL = 3e-2
+# Starts on all data: the start grid ranks its points on ~GRID_VALUES values (at least
+# GRID_ROWS_MIN rows; start._grid_row_count): a 31-channel file's grid on 512 of its rows.
+GRID_VALUES = 16384
+GRID_ROWS_MIN = 256
 START_ATOL = 1e-8
 # Several starts on all data: each solved to this looser relative tolerance, then the best one
 # refined to RTOL (program._loose_starts_then_refine). bench: #all-data-start-rtol

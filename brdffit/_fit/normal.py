@@ -17,7 +17,7 @@ from .._geometry import Geometry
 from .._losses import LOSSES
 from .._models import AbstractBRDF
 from .._models.base import AbstractLobeBRDF, above_horizon
-from .defaults import NORMAL_BLOCK, NORMAL_BLOCK_MIN, NORMAL_BLOCK_SPLIT
+from .defaults import NORMAL_BLOCK, NORMAL_BLOCK_SPLIT, NORMAL_BLOCK_VALUES
 from .linalg import UNROLL_MAX
 from .problem import _Config, _Data, _model_from_x, _set, _u_to_x, _values_at
 
@@ -127,11 +127,11 @@ def _block_layout(cfg: _Config) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def _weighted_tangents(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv: Array):
-    """(J (K, N, C), r (N, C), r_fit (N, C)): the Jacobian of the residuals by slot,
-    J[k, n, c] = ρ'(f_nc) · ∂f_nc/∂x_(k,c) · dx_(k,c)/dv, where x_(k,c) is slot k's
-    parameter of channel c (its one parameter for a shared slot); 0 where a value is not
-    fitted or not finite. r: the residuals there (0 where J is); r_fit: the residuals as
-    :func:`_residual` gives them (0 where not fitted, non-finite values kept).
+    """(J, r (N, C), r_fit (N, C)): the Jacobian of the residuals by slot, a list of K
+    arrays (N, C), J[k][n, c] = ρ'(f_nc) · ∂f_nc/∂x_(k,c) · dx_(k,c)/dv, where x_(k,c) is
+    slot k's parameter of channel c (its one parameter for a shared slot); 0 where a value
+    is not fitted or not finite. r: the residuals there (0 where J is); r_fit: the residuals
+    as :func:`_residual` gives them (0 where not fitted, non-finite values kept).
 
     This is the whole N·C × P Jacobian: the column of slot k's channel-j parameter is J[k]
     on channel j and 0 on the others (the block-arrow structure, :func:`_slot_scatter`).
@@ -144,11 +144,23 @@ def _weighted_tangents(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxd
     ok = d.mask & jnp.isfinite(r)
     w = jnp.where(ok, w, 0.0)
     r = jnp.where(ok, r, 0.0)
-    c = cfg.n_channels
-    scale = jnp.stack([dxdv[s.start:s.start + s.size] if s.channelled
-                       else jnp.broadcast_to(dxdv[s.start], (c,)) for s in cfg.slots])
-    J = jnp.stack(T) * w[None] * scale[:, None, :]
-    return jnp.where(jnp.isfinite(J), J, 0.0), r, r_fit
+    J = []
+    for t, s in zip(T, cfg.slots, strict=True):
+        j = t * w * (dxdv[s.start:s.start + s.size] if s.channelled else dxdv[s.start])
+        J.append(jnp.where(jnp.isfinite(j), j, 0.0))
+    return J, r, r_fit
+
+
+def _channel_grams(cols: list) -> Array:
+    """G (C, M, M): G[c, k, l] = Σ_n cols[k][n, c] cols[l][n, c] for M arrays (N, C), each
+    distinct pair one fused product and column sum (faster on the CPU than one batched
+    contraction over the channels; benchmarks/README.md, "Spectral fits and real files")."""
+    m = len(cols)
+    G = [[None] * m for _ in range(m)]
+    for k in range(m):
+        for j in range(k, m):
+            G[k][j] = G[j][k] = jnp.sum(cols[k] * cols[j], axis=0)
+    return jnp.stack([jnp.stack(row, axis=-1) for row in G], axis=-2)
 
 
 def _dense_normal(cfg: _Config, G: Array, g: Array) -> tuple[Array, Array]:
@@ -171,23 +183,26 @@ def _normal_block(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv: Ar
     values kept: a non-finite residual makes it non-finite), from the same evaluation.
 
     N·C·K² products rather than the dense N·C·P²: for a 31-channel Cook–Torrance fit
-    (K = 4 slots, P = 64 parameters) 256× fewer (benchmarks/README.md, "Spectral fits").
+    (K = 4 slots, P = 64 parameters) 256× fewer (benchmarks/README.md, "Spectral fits and
+    real files").
     """
     J, r, r_fit = _weighted_tangents(cfg, base, d, x, dxdv)
-    G = jnp.einsum("knc,lnc->ckl", J, J)
-    g = jnp.einsum("knc,nc->ck", J, r)
+    Ge = _channel_grams([*J, r])  # (C, K+1, K+1): the last row and column hold Jᵀr
+    G, g = Ge[:, :-1, :-1], Ge[:, :-1, -1]
     return (G, g, jnp.sum(r_fit * r_fit)) if with_cost else (G, g)
 
 
-def _block_rows(n: int) -> int:
-    """Rows per block of the streamed normal equations for ``n`` rows: n/16 rounded down to
-    a power of two, within [NORMAL_BLOCK_MIN, NORMAL_BLOCK] (n itself when that leaves one
-    block). Blocks this small let a size bucket's padding rows be skipped
-    (:func:`_normal_equations`); blocks of NORMAL_BLOCK bound the memory at MERL size."""
-    if n < 2 * NORMAL_BLOCK_MIN:
-        return n
+def _block_rows(n: int, c: int = 1) -> int:
+    """Rows per block of the streamed normal equations for ``n`` rows of ``c`` values: n/16
+    rounded down to a power of two, at least NORMAL_BLOCK_VALUES / c values' worth (each
+    loop iteration has a fixed cost: blocks smaller than that cost more than the padding
+    they skip), at most NORMAL_BLOCK; n itself when that leaves one block. Blocks this
+    small let a size bucket's padding rows be skipped (:func:`_normal_equations`); blocks of
+    NORMAL_BLOCK bound the memory at MERL size."""
+    least = 1 << max(0, (NORMAL_BLOCK_VALUES // max(1, c) - 1).bit_length())
     b = 1 << max(0, (n // NORMAL_BLOCK_SPLIT).bit_length() - 1)
-    return min(NORMAL_BLOCK, max(NORMAL_BLOCK_MIN, b))
+    b = min(NORMAL_BLOCK, max(least, b))
+    return n if 2 * b > n else b
 
 
 def _normal_equations(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv: Array,
@@ -201,7 +216,7 @@ def _normal_equations(cfg: _Config, base: AbstractBRDF, d: _Data, x: Array, dxdv
     cost one partial block at most, so that one compiled program serves every size of the
     bucket at the speed of its own size."""
     n = d.y.shape[0]
-    rows = _block_rows(n)
+    rows = _block_rows(n, d.y.shape[1])
     nb = n // rows
     if nb < 2:
         acc = _normal_block(cfg, base, d, x, dxdv, with_cost)

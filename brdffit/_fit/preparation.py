@@ -41,6 +41,8 @@ from .problem import (
     _Slot,
 )
 from .start import (
+    _grid_row_count,
+    _grid_rows,
     _start_grid,
     _start_subsample_size,
     _subsample_rows,
@@ -292,14 +294,16 @@ def prepare(
         grid_u = _start_grid(cls, tuple(s.name for s in slots if not s.amplitude))
         n_grid = min(n_grid, len(grid_u))
     n_sub = _start_subsample_size(n, int(subsample))
+    n_grid_rows = _grid_row_count(n, c) if n_sub >= n and n_grid > 0 else 0
     cfg = _Config(
         cls=cls, slots=tuple(slots), n_channels=c, loss=loss_obj.name, solver=solver,
         rtol=float(rtol), atol=float(atol), max_steps=int(max_steps), n_sub=n_sub,
-        n_total=n, n_grid_starts=max(n_grid, 0),
+        n_total=n, n_grid_starts=max(n_grid, 0), n_grid_rows=n_grid_rows,
     )
     sigma = measurement.sigma
     all_valid = n_valid == mask.size  # the common case: no copies with 1.0 filled in
-    rows = aligned(_subsample_rows(mask, n_sub, all_valid)) if n_sub < n else None
+    rows = aligned(_subsample_rows(mask, n_sub, all_valid)) if n_sub < n else (
+        aligned(_grid_rows(mask, n_grid_rows)) if n_grid_rows else None)
     cos_i = aligned_copy(measurement.wi[:, 2])  # a copy (a column of wi), made once
     # Host (numpy) arrays, aligned so that the compiled programs read them in place (no
     # copy per call, see _host); no jax.device_put, which costs more per fit than the call

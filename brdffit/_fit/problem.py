@@ -53,6 +53,9 @@ class _Config:
     # segments (0: it does not; robust.robust_layout), with the per-cluster A_g or not
     robust_segments: int = 0
     robust_per_cluster: bool = False
+    # starts on all data (n_sub == n_total): the start grid ranks its points on this many
+    # rows (0: all), held by the subsample-rows leaf (start._grid_rows)
+    n_grid_rows: int = 0
 
     @property
     def n_free(self) -> int:

@@ -61,7 +61,12 @@ def _start_data(cfg: _Config, d: _Data, sub_rows) -> _Data:
 
 def _starts_body(cfg: _Config, base: AbstractBRDF, d: _Data, grid_u, extra_u, sub_rows=None,
                  columns=None) -> Array:
-    """The program's first part: the solver's starts (S, P) (:func:`_start_points`)."""
+    """The program's first part: the solver's starts (S, P) (:func:`_start_points`), the
+    grid ranked on the subsample rows (or, starts on all data, the grid rows
+    ``cfg.n_grid_rows`` that ``sub_rows`` then holds)."""
+    if cfg.n_grid_rows and cfg.n_sub >= cfg.n_total and columns is None:
+        grid_d = jax.tree_util.tree_map(lambda a: a[sub_rows], d)
+        return _start_points(cfg, base, grid_d, grid_u, extra_u, None)
     return _start_points(cfg, base, _start_data(cfg, d, sub_rows), grid_u, extra_u, columns)
 
 

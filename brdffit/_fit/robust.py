@@ -37,7 +37,8 @@ def _robust_sums(cfg: _Config, base, d: _Data, wi, wo, x, labels, n_segments: in
     (:func:`~.normal._slot_scatter`), as the solver's normal equations are: N·C·K² products
     rather than N·C·P² (a 31-channel fit: K = 4, P = 64)."""
     d = _with_geometry(d, wi, wo)
-    J, r, _ = _weighted_tangents(cfg, base, d, x, jnp.ones_like(x))  # (K, N, C), (N, C)
+    J, r, _ = _weighted_tangents(cfg, base, d, x, jnp.ones_like(x))
+    J = jnp.stack(J)  # (K, N, C)
     sv = J * r[None]  # each value's score, by slot
     seg = jnp.where(labels >= 0, labels, n_segments)  # out of range: dropped
     p = cfg.n_free

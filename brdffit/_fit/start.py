@@ -23,6 +23,8 @@ from .defaults import (
     AMP_MARGIN,
     GRID_POINTS,
     GRID_RIDGE,
+    GRID_ROWS_MIN,
+    GRID_VALUES,
     START_FRACTION,
     START_SUBSAMPLE_MIN,
     UNBOUNDED_DECADES,
@@ -361,6 +363,29 @@ def _start_grid(cls: type, shape_names: tuple[str, ...]) -> np.ndarray:
         grid.setflags(write=False)
         grid = _START_GRIDS[key] = grid
     return grid
+
+
+def _grid_row_count(n: int, c: int) -> int:
+    """Rows the start grid ranks its points on when the starts run on all ``n`` rows of ``c``
+    channels: about GRID_VALUES values (a power of two of rows, at least GRID_ROWS_MIN), or 0
+    (all rows) when that is not fewer than n. The grid's cost grows with points × values; it
+    only ranks basins, which a strided subset of the directions shows as well (the solves
+    then run on all data)."""
+    rows = max(GRID_ROWS_MIN, 1 << max(0, (GRID_VALUES // max(1, c)).bit_length() - 1))
+    return rows if rows < n else 0
+
+
+def _grid_rows(mask: np.ndarray, n_rows: int) -> np.ndarray:
+    """``n_rows`` row indices for the start grid: evenly strided over the rows holding a
+    fitted value, or all of them topped up with rows holding none (masked: they add
+    nothing) when there are fewer."""
+    fitted = mask.any(axis=1)
+    valid = np.flatnonzero(fitted)
+    if valid.size >= n_rows:
+        pos = np.floor(np.arange(n_rows) * ((valid.size - 1) / max(n_rows - 1, 1)))
+        return valid[pos.astype(np.int64)].astype(np.int32)
+    spare = np.flatnonzero(~fitted)[: n_rows - valid.size]
+    return np.concatenate([valid, spare]).astype(np.int32)
 
 
 def _start_subsample_size(n: int, subsample: int) -> int:
