@@ -13,6 +13,13 @@ from tests.helpers import GOLDEN_MODELS, SYNTHETIC
 from tests.regenerate_golden import differences, fit_file, golden_path, synthetic_files
 
 FILES = synthetic_files() if SYNTHETIC.exists() else []
+# Three of the six files run with the slow tests (`make test-slow`), to keep the suite under
+# its 10 minutes; the default three cover an in-plane and a grid session (one channel) and an
+# EXR sphere (three channels).
+SLOW_FILES = {"red-plastic-hemispherical.csv", "glossy-paint-rgb.csv",
+              "retroreflector-in-plane.csv"}
+FILE_PARAMS = [pytest.param(f, id=f.name, marks=[pytest.mark.slow] if f.name in SLOW_FILES
+                            else []) for f in FILES]
 
 
 def test_synthetic_files_and_goldens_exist():
@@ -22,7 +29,7 @@ def test_synthetic_files_and_goldens_exist():
     assert not missing, f"golden fits missing (run `make golden`): {missing}"
 
 
-@pytest.mark.parametrize("data_file", FILES, ids=[f.name for f in FILES])
+@pytest.mark.parametrize("data_file", FILE_PARAMS)
 def test_golden_fits(data_file):
     bad = {}
     for model in GOLDEN_MODELS:
