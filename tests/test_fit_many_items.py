@@ -38,9 +38,8 @@ def _same(a, b, rtol=SAME):
 
 
 # Every loss compiles its own batch program (~6 s each): the default suite takes the losses
-# of the defaults (chi2 with σ, log without), log-floor and one robust loss; the others run
-# with the slow tests.
-DEFAULT_SUITE_LOSSES = {"chi2", "log", "log-floor", "huber"}
+# of the defaults (chi2 with σ, log without); the others run with the slow tests.
+DEFAULT_SUITE_LOSSES = {"chi2", "log"}
 
 
 @pytest.mark.parametrize("loss", [

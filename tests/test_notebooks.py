@@ -32,9 +32,10 @@ NOTEBOOKS = ("01_brdf_basics.ipynb", "02_fit_residuals.ipynb", "03_real_measurem
 NOTEBOOK_BUDGET_S = 120.0  # the issue: each notebook runs in under two minutes on 2 cores
 # tighter budgets of single notebooks (alone, on 2 cores; a concurrent overrun only warns)
 NOTEBOOK_BUDGETS_S = {"05_experimental_design.ipynb": 40.0, "06_data_quality.ipynb": 40.0}
-# executed with the slow tests (they keep the suite under its 10 minutes; the other four run
-# concurrently in ~180 s); validity and imports of every notebook are checked by default
-SLOW_NOTEBOOKS = {"05_experimental_design.ipynb", "06_data_quality.ipynb"}
+# executed with the slow tests (they keep the suite under its 10 minutes; the other three run
+# concurrently); validity and imports of every notebook are checked by default
+SLOW_NOTEBOOKS = {"04_model_zoo.ipynb", "05_experimental_design.ipynb",
+                  "06_data_quality.ipynb"}
 # The budget is measured by benchmarks/notebook_time.py (each notebook alone); here the three
 # run concurrently on a machine of unknown speed, so only a hang-sized overrun fails and an
 # overrun of the budget is a warning (measured: 163 s for 03 concurrently on a 2-core VM
