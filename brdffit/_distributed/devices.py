@@ -8,9 +8,9 @@ This is chosen over one program with the item axis sharded by ``jax.sharding``
 the next waiting item of the whole batch — a gather across the item axis that a
 partitioned program would turn into traffic between the devices every step — and because
 sharded solves inside one process have been reported to fail or hang with lineax/optimistix
-on CPU (github.com/patrick-kidger/lineax, #185). Split parts keep each device's program the one-device program,
-so each item's result is the one-device result, to the last bit of a vectorised lane (see
-:func:`fit_many_distributed`; tested on a CPU forced to two devices with
+on CPU (github.com/patrick-kidger/lineax, #185). Split parts keep each device's program
+the one-device program, so each item's result is the one-device result, to the last bit
+of a vectorised lane (see :func:`fit_many_distributed`; tested on a CPU forced to two devices with
 ``XLA_FLAGS=--xla_force_host_platform_device_count=2``). For devices on several hosts, or
 one process per device, use :func:`fit_many_distributed` with one Dask worker per device.
 """
