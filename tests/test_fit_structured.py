@@ -96,8 +96,9 @@ def test_padding_to_the_bucket_changes_no_result(spectral):
         np.testing.assert_allclose(a.stderr[k], b.stderr[k], rtol=1e-6)
 
 
-def test_padding_rows_skipped_by_the_block_loop(spectral):
-    """The normal equations of data padded far beyond their size equal the unpadded ones."""
+def test_block_loop_over_padded_data_equals_the_unpadded_normal_equations(spectral):
+    """The normal equations of data padded far beyond their size (several blocks, the loop
+    stopping after the last one holding a fitted value) equal the unpadded ones."""
     small = spectral.select_channels([1])
     p0 = prepare(small, "cook-torrance", loss="log")
     p1 = prepare(small, "cook-torrance", loss="log", pad_to=65536)

@@ -363,7 +363,7 @@ def data_reciprocity(flagged: list[list[str]], directions, y: np.ndarray, mask: 
     args = (np.ascontiguousarray(wi[:n]), np.ascontiguousarray(wo[:n]),
             np.ascontiguousarray(np.asarray(y)[:n]), np.ascontiguousarray(np.asarray(mask)[:n]))
     # A property of the data alone: computed once per distinct data (a comparison of many
-    # models, or repeated fits of one file, pay it once; benchmarks/README.md, "Spectral fits")
+    # models, or repeated fits of one file, pay it once)
     h = hashlib.blake2b(digest_size=16)
     for a in args:
         h.update(str((a.shape, a.dtype)).encode())

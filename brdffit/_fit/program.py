@@ -99,11 +99,9 @@ def _solves_body(cfg: _Config, base: AbstractBRDF, d: _Data, u0, sub_rows=None,
         u_f, res_f, steps_f, H_u, steps_start, steps_all = _loose_starts_then_refine(
             cfg, base, d, u0)
         ok_f = jnp.all(jnp.isfinite(u_f))
-        robust = _robust_at(cfg, base, d, u_f, labels)
-        out = _finish(cfg, base, d, u_f, ok_f, H_u, res_f, steps_f, steps_start, steps_all,
-                      host_fallback=host_fallback, h_direct=_robust_h(robust))
         # the refinement accepts only steps that lower the cost: nothing to check (inf)
-        return out | robust | {"cost_start": jnp.array(jnp.inf, u_f.dtype)}
+        return _outputs(cfg, base, d, u_f, ok_f, H_u, res_f, steps_f, steps_start,
+                        steps_all, jnp.array(jnp.inf, u_f.dtype), labels, host_fallback)
     cfg_s = cfg if one_stage else dataclasses.replace(
         cfg, rtol=max(cfg.rtol, START_RTOL), atol=max(cfg.atol, START_ATOL))
     out_s = jax.lax.map(lambda u: _solve(cfg_s, base, sub, u, with_jtj=one_stage and keep_jtj,
@@ -126,9 +124,17 @@ def _solves_body(cfg: _Config, base: AbstractBRDF, d: _Data, u0, sub_rows=None,
         H_u = out_s[3][best] if keep_jtj else None
         steps_start = jnp.zeros_like(steps_f)  # no separate start-finding stage
         cost_start = out_s[-1][best]  # the winning solve's cost as the solver found it
+    return _outputs(cfg, base, d, u_f, ok_f, H_u, res_f, steps_f, steps_start,
+                    jnp.sum(steps_s), cost_start, labels, host_fallback)
+
+
+def _outputs(cfg: _Config, base: AbstractBRDF, d: _Data, u_f, ok_f, H_u, res_f, steps_f,
+             steps_start, steps_all, cost_start, labels, host_fallback: bool) -> dict:
+    """:func:`_finish` at the solution, with the robust sums when the config asks for them
+    (their JᵀJ standing in where the solver's is not usable) and "cost_start"."""
     robust = _robust_at(cfg, base, d, u_f, labels)
-    out = _finish(cfg, base, d, u_f, ok_f, H_u, res_f, steps_f, steps_start,
-                  jnp.sum(steps_s), host_fallback=host_fallback, h_direct=_robust_h(robust))
+    out = _finish(cfg, base, d, u_f, ok_f, H_u, res_f, steps_f, steps_start, steps_all,
+                  host_fallback=host_fallback, h_direct=_robust_h(robust))
     return out | robust | {"cost_start": cost_start}
 
 
@@ -153,7 +159,8 @@ def _loose_starts_then_refine(cfg: _Config, base: AbstractBRDF, d: _Data, u0):
 
     Solving every start to full tolerance spends most of its steps on the last digits of
     optima that all but one start then discard (a 31-channel Cook–Torrance fit of a Cornell
-    paint: 221 steps against 78; benchmarks/README.md, "Spectral fits"). The S + 1 solves
+    paint: 221 steps against 78; benchmarks/README.md, "Fit engine constants"
+    #all-data-start-rtol). The S + 1 solves
     run one after another through one traced solve (``lax.scan``, the tolerances and the
     start being data of the step), so the program holds one copy of the model, as before.
     The pick: the first start whose cost is lower than every earlier one's by more than
@@ -165,7 +172,7 @@ def _loose_starts_then_refine(cfg: _Config, base: AbstractBRDF, d: _Data, u0):
     tight = (jnp.asarray(cfg.rtol, u0.dtype), jnp.asarray(cfg.atol, u0.dtype))
 
     def one(carry, i):
-        best_u, best_cost, best_i, best_steps, total = carry
+        best_u, best_cost, best_steps, total = carry
         refine = i == n
         start = jnp.where(refine, best_u, u0[jnp.minimum(i, n - 1)])
         tol = tuple(jnp.where(refine, t, lo) for t, lo in zip(tight, loose, strict=True))
@@ -176,15 +183,14 @@ def _loose_starts_then_refine(cfg: _Config, base: AbstractBRDF, d: _Data, u0):
         cost = jnp.where(ok & jnp.isfinite(cost), cost, jnp.inf)
         better = ~refine & ((i == 0) | (cost < best_cost - COST_TIE_RTOL * jnp.abs(best_cost)))
         carry = (jnp.where(better, u, best_u), jnp.where(better, cost, best_cost),
-                 jnp.where(better, i, best_i), jnp.where(better, steps, best_steps),
-                 total + steps)
+                 jnp.where(better, steps, best_steps), total + steps)
         return carry, (u, res, steps, jtj)
 
-    carry0 = (u0[0], jnp.array(jnp.inf, u0.dtype), jnp.array(0), jnp.zeros((), jnp.int32),
+    carry0 = (u0[0], jnp.array(jnp.inf, u0.dtype), jnp.zeros((), jnp.int32),
               jnp.zeros((), jnp.int32))
     carry, outs = jax.lax.scan(one, carry0, jnp.arange(n + 1))
     u_f, res_f, steps_f, H_u = (o[n] for o in outs)
-    return u_f, res_f, steps_f, H_u, carry[3], carry[4]
+    return u_f, res_f, steps_f, H_u, carry[2], carry[3]
 
 
 def _start_points(cfg: _Config, base: AbstractBRDF, sub: _Data, grid_u, extra_u, columns,
